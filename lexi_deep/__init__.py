@@ -1,0 +1,1 @@
+"""lexi_deep: LexiSafe and its baselines in PyTorch."""

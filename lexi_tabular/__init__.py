@@ -1,0 +1,56 @@
+"""lexi_tabular: finite CMDPs and their exact answers (the ground truth of lexisafe-check)."""
+
+from .cmdp import ROW_SUM_TOL, TabularCMDP
+from .errors import (
+    InfeasibleError,
+    InvalidCMDPError,
+    InvalidDatasetError,
+    InvalidPolicyError,
+    SolverError,
+)
+from .evaluation import (
+    PolicyValues,
+    advantage,
+    bellman_operator,
+    bellman_optimality_operator,
+    check_policy,
+    concentrability,
+    evaluate,
+    evaluate_nu,
+    greedy_policy,
+    occupancy,
+    occupancy_support,
+    policy_iteration,
+    policy_transition,
+    q_from_v,
+    reachable_states,
+    uniform_policy,
+    value_iteration,
+)
+
+__all__ = [
+    "ROW_SUM_TOL",
+    "TabularCMDP",
+    "InfeasibleError",
+    "InvalidCMDPError",
+    "InvalidDatasetError",
+    "InvalidPolicyError",
+    "SolverError",
+    "PolicyValues",
+    "advantage",
+    "bellman_operator",
+    "bellman_optimality_operator",
+    "check_policy",
+    "concentrability",
+    "evaluate",
+    "evaluate_nu",
+    "greedy_policy",
+    "occupancy",
+    "occupancy_support",
+    "policy_iteration",
+    "policy_transition",
+    "q_from_v",
+    "reachable_states",
+    "uniform_policy",
+    "value_iteration",
+]

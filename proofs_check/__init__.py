@@ -1,0 +1,1 @@
+"""proofs_check: the claim ledger of the LexiSafe paper and its checks."""
