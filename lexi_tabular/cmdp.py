@@ -94,7 +94,9 @@ class TabularCMDP:
         r = _finite_array("r", self.r, 2)
         S, A = r.shape
         if S < 1 or A < 1:
-            raise InvalidCMDPError(f"r: needs at least one state and one action, got shape {r.shape}")
+            raise InvalidCMDPError(
+                f"r: needs at least one state and one action, got shape {r.shape}"
+            )
         P = self._validate_P(self.P, S, A)
         c = np.asarray(self.c, dtype=np.float64) if self.c is not None else np.zeros((0, S, A))
         if c.ndim == 2:
@@ -291,9 +293,7 @@ class TabularCMDP:
         if len(set(order)) != len(order):
             raise InvalidCMDPError(f"order: {order} names a cost twice")
         names = None if self.cost_names is None else [self.cost_names[j] for j in order]
-        return self.replace(
-            c=self.c[order], kappa=self.kappa[order], cost_names=names
-        )
+        return self.replace(c=self.c[order], kappa=self.kappa[order], cost_names=names)
 
     def cost_name(self, j: int) -> str:
         """A label for cost ``j``."""

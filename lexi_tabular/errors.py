@@ -44,8 +44,14 @@ class InfeasibleError(ValueError):
 class SolverError(RuntimeError):
     """A numerical solver broke down; says the solver, its status and what was tried."""
 
-    def __init__(self, message: str, *, solver: str | None = None, status: str | None = None,
-                 tried: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        message: str,
+        *,
+        solver: str | None = None,
+        status: str | None = None,
+        tried: tuple[str, ...] = (),
+    ):
         super().__init__(message)
         self.solver = solver
         self.status = status

@@ -180,7 +180,7 @@ class _Resolvent:
 
 
 def q_from_v(cmdp: TabularCMDP, nu: Any, V: np.ndarray) -> np.ndarray:
-    """``Q = nu + gamma P V``: ``V`` is ``(S,)`` or ``(m, S)``; returns ``(S, A)`` or ``(m, S, A)``."""
+    """``Q = nu + gamma P V`` for ``V (S,)`` -> ``(S, A)``, or ``V (m, S)`` -> ``(m, S, A)``."""
     nu_arr = nu if isinstance(nu, np.ndarray) and nu.ndim == 3 else _nu(cmdp, nu)
     V = np.asarray(V, dtype=np.float64)
     S, A = cmdp.S, cmdp.A
@@ -220,8 +220,16 @@ def evaluate(cmdp: TabularCMDP, pi: Any, *, rtol: float = KRYLOV_RTOL) -> Policy
         J_r=float(J[0]),
         J_c=J[1:].copy(),
     )
-    for arr in (out.policy, out.V_r, out.Q_r, out.V_c, out.Q_c, out.state_occupancy,
-                out.occupancy, out.J_c):
+    for arr in (
+        out.policy,
+        out.V_r,
+        out.Q_r,
+        out.V_c,
+        out.Q_c,
+        out.state_occupancy,
+        out.occupancy,
+        out.J_c,
+    ):
         arr.setflags(write=False)
     return out
 
@@ -250,7 +258,11 @@ def bellman_operator(cmdp: TabularCMDP, Q: np.ndarray, pi: Any, nu: Any = None) 
 
 
 def bellman_optimality_operator(
-    cmdp: TabularCMDP, Q: np.ndarray, nu: Any = None, *, maximize: bool = True,
+    cmdp: TabularCMDP,
+    Q: np.ndarray,
+    nu: Any = None,
+    *,
+    maximize: bool = True,
     mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(T* Q)(s, a) = nu + gamma E_{s'}[max_{a'} Q(s', a')]`` (``min`` if not ``maximize``).
@@ -294,8 +306,13 @@ def greedy_policy(
 
 
 def value_iteration(
-    cmdp: TabularCMDP, nu: Any = None, *, maximize: bool = True, tol: float = 1e-10,
-    max_iter: int | None = None, mask: np.ndarray | None = None,
+    cmdp: TabularCMDP,
+    nu: Any = None,
+    *,
+    maximize: bool = True,
+    tol: float = 1e-10,
+    max_iter: int | None = None,
+    mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Optimal ``Q*`` by value iteration and a greedy policy: ``(Q, pi)``.
 
@@ -317,14 +334,23 @@ def value_iteration(
             break
         Q = Q_new
     else:
-        warnings.warn(f"value_iteration: not converged to {tol} in {max_iter} iterations",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"value_iteration: not converged to {tol} in {max_iter} iterations",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return Q, greedy_policy(Q, maximize=maximize, mask=mask)
 
 
 def policy_iteration(
-    cmdp: TabularCMDP, nu: Any = None, *, maximize: bool = True, pi0: np.ndarray | None = None,
-    max_iter: int = 1000, mask: np.ndarray | None = None, tol: float = 1e-12,
+    cmdp: TabularCMDP,
+    nu: Any = None,
+    *,
+    maximize: bool = True,
+    pi0: np.ndarray | None = None,
+    max_iter: int = 1000,
+    mask: np.ndarray | None = None,
+    tol: float = 1e-12,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Howard's policy iteration: an optimal deterministic policy and its ``V``: ``(pi, V)``.
 
@@ -352,8 +378,9 @@ def policy_iteration(
         pi = pi.copy()
         pi[improve] = 0.0
         pi[np.flatnonzero(improve), best_a[improve]] = 1.0
-    warnings.warn(f"policy_iteration: no convergence in {max_iter} iterations",
-                  RuntimeWarning, stacklevel=2)
+    warnings.warn(
+        f"policy_iteration: no convergence in {max_iter} iterations", RuntimeWarning, stacklevel=2
+    )
     return pi, V
 
 
@@ -373,11 +400,16 @@ def reachable_states(cmdp: TabularCMDP, pi: Any) -> np.ndarray:
     S = cmdp.S
     # A virtual source S with edges to supp(d0).
     src = sp.csr_matrix(
-        (np.ones(int(start.sum()), dtype=np.int8), (np.zeros(int(start.sum()), dtype=int),
-                                                    np.flatnonzero(start))), shape=(1, S)
+        (
+            np.ones(int(start.sum()), dtype=np.int8),
+            (np.zeros(int(start.sum()), dtype=int), np.flatnonzero(start)),
+        ),
+        shape=(1, S),
     )
-    G = sp.bmat([[G, sp.csr_matrix((S, 1), dtype=np.int8)],
-                 [src, sp.csr_matrix((1, 1), dtype=np.int8)]], format="csr")
+    G = sp.bmat(
+        [[G, sp.csr_matrix((S, 1), dtype=np.int8)], [src, sp.csr_matrix((1, 1), dtype=np.int8)]],
+        format="csr",
+    )
     order = csgraph.breadth_first_order(G, S, directed=True, return_predecessors=False)
     reach = np.zeros(S + 1, dtype=bool)
     reach[order] = True
@@ -390,9 +422,7 @@ def occupancy_support(cmdp: TabularCMDP, pi: Any) -> np.ndarray:
     return reachable_states(cmdp, pi)[:, None] & (pi > 0)
 
 
-def concentrability(
-    cmdp: TabularCMDP, pi: Any, pi_b: Any, *, kind: str = "max"
-) -> float:
+def concentrability(cmdp: TabularCMDP, pi: Any, pi_b: Any, *, kind: str = "max") -> float:
     """Concentrability of ``pi`` (or the max over a set of policies) w.r.t. ``pi_b``.
 
     ``kind="max"``: ``C = max_{s,a} d^pi(s,a) / d^{pi_b}(s,a)`` (assumption_1), ``inf`` when
@@ -417,9 +447,10 @@ def concentrability(
         if (supp & ~supp_b).any():
             return float("inf")
         d = occupancy(cmdp, p)
-        m = supp
+        m = supp & (d > 0)
+        if (d_b[m] == 0).any():  # structurally covered, but the occupancy underflowed
+            return float("inf")
         ratio = d[m] / d_b[m]
         val = float(ratio.max(initial=0.0)) if kind == "max" else float(np.sum(d[m] * ratio))
         best = max(best, val)
     return best
-
