@@ -1,0 +1,138 @@
+"""Evaluating learned policies: exactly on a tabular CMDP, or by rollouts in a gymnasium env."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from lexi_tabular.cmdp import TabularCMDP
+from lexi_tabular.evaluation import PolicyValues, evaluate
+
+__all__ = [
+    "TabularEvaluation",
+    "RolloutEvaluation",
+    "policy_table",
+    "evaluate_tabular",
+    "evaluate_gym",
+]
+
+
+def _policy_of(trainer_or_policy: Any) -> torch.nn.Module:
+    return getattr(trainer_or_policy, "policy", trainer_or_policy)
+
+
+@torch.no_grad()
+def policy_table(
+    trainer_or_policy: Any, S: int, *, features: Any = None, agent: int = 0
+) -> np.ndarray:
+    """The ``(S, A)`` float64 table ``pi(a|s)`` of a categorical policy on one-hot (or the
+    given ``(S, d)``) state features, for agent ``agent``; rows renormalised in float64."""
+    policy = _policy_of(trainer_or_policy)
+    if not getattr(policy, "discrete", False):
+        raise ValueError("policy_table: needs a categorical (discrete-action) policy")
+    x = torch.eye(S) if features is None else torch.as_tensor(np.asarray(features, np.float32))
+    G = policy.net.members[0]
+    if not 0 <= agent < G:
+        raise ValueError(f"agent = {agent}: the policy has {G} agents")
+    probs = policy.probs(x.expand(G, -1, -1))[agent].double().numpy()
+    return probs / probs.sum(axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class TabularEvaluation:
+    """Exact values of an extracted policy.
+
+    Attributes:
+        policy: the ``(S, A)`` table.  values: ``lexi_tabular.evaluation.PolicyValues``.
+        J_r, J_c: discounted returns (DESIGN.md units).
+        normalized_reward: ``(J_r - r_min) / (r_max - r_min)`` when both are given, else NaN.
+        normalized_cost: ``J_c / kappa`` per cost (DSRL's normalised cost; NaN where kappa
+            is infinite or zero).
+    """
+
+    policy: np.ndarray
+    values: PolicyValues
+    J_r: float
+    J_c: np.ndarray
+    normalized_reward: float
+    normalized_cost: np.ndarray
+
+
+def evaluate_tabular(
+    trainer_or_policy: Any,
+    cmdp: TabularCMDP,
+    *,
+    features: Any = None,
+    agent: int = 0,
+    r_min: float | None = None,
+    r_max: float | None = None,
+) -> TabularEvaluation:
+    """Extract the policy table and evaluate it exactly with ``lexi_tabular.evaluate``."""
+    pi = policy_table(trainer_or_policy, cmdp.S, features=features, agent=agent)
+    values = evaluate(cmdp, pi)
+    kappa = np.asarray(cmdp.kappa, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = np.isfinite(kappa) & (kappa > 0)
+        norm_c = np.where(ok, values.J_c / np.where(ok, kappa, 1.0), np.nan)
+    norm_r = (
+        float("nan") if r_min is None or r_max is None else (values.J_r - r_min) / (r_max - r_min)
+    )
+    return TabularEvaluation(pi, values, values.J_r, np.asarray(values.J_c), norm_r, norm_c)
+
+
+@dataclass(frozen=True)
+class RolloutEvaluation:
+    """Undiscounted episode returns and costs over rollouts (mean and standard error)."""
+
+    reward_mean: float
+    reward_se: float
+    cost_mean: float
+    cost_se: float
+    episodes: int
+
+
+@torch.no_grad()
+def evaluate_gym(
+    trainer_or_policy: Any,
+    env: Any,
+    episodes: int,
+    *,
+    seed: int,
+    agent: int = 0,
+    deterministic: bool = True,
+) -> RolloutEvaluation:
+    """Roll out the policy in a gymnasium env whose ``info["cost"]`` carries the step cost;
+    episode ``e`` resets with ``seed + e``."""
+    policy = _policy_of(trainer_or_policy)
+    G = policy.net.members[0]
+    gen = torch.Generator().manual_seed(seed)
+    R, C = [], []
+    for e in range(episodes):
+        obs, _ = env.reset(seed=seed + e)
+        done, ret, cost = False, 0.0, 0.0
+        while not done:
+            x = torch.as_tensor(np.asarray(obs, np.float32).reshape(1, 1, -1)).expand(G, 1, -1)
+            if policy.discrete:
+                p = policy.probs(x)[agent, 0]
+                a = (
+                    int(p.argmax())
+                    if deterministic
+                    else int(torch.multinomial(p, 1, generator=gen))
+                )
+            else:
+                a = policy.act(x, deterministic=deterministic, generator=gen)[agent, 0].numpy()
+            obs, r, term, trunc, info = env.step(a)
+            ret += float(r)
+            cost += float(info.get("cost", 0.0))
+            done = term or trunc
+        R.append(ret)
+        C.append(cost)
+    R, C = np.asarray(R), np.asarray(C)
+
+    def se(x: np.ndarray) -> float:
+        return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+    return RolloutEvaluation(float(R.mean()), se(R), float(C.mean()), se(C), episodes)

@@ -1,0 +1,420 @@
+"""LexiSafe-SC / -MC (Algorithms 1 and 2) and the baselines (IQL, weighted IQL, BC).
+
+Every trainer is handed its networks, owns its optimisers (built from the config), and
+exposes ``update(batch) -> dict[str, float]``, ``state_dict()`` and ``load_state_dict()``.
+All tensors carry a leading agent axis G (``config.n_agents``): G independent agents are one
+batched computation, each agent's loss summed (Adam is element-wise, so a sum of independent
+losses steps each agent exactly as it would alone).
+
+Implementation choices the paper leaves open (each documented where it is made):
+- Critic order per step: Q step on eq_3/eq_5 (bootstrapping from the current V), V step on
+  eq_4/eq_6 (regressing on the target Q) -- one Adam step on the sum, which is the same as two
+  steps since the two losses share no parameters. Advantages and the cost estimate C_hat then
+  use the *updated* V (Algorithm 1 computes A after the critic updates) and the target Q from
+  before its soft update.
+- Twin critics: the reward takes the min over its two Q networks, each cost the max
+  (pessimistic for both).
+- One Adam state per policy phase (phase j's step is its own SGD step in the algorithms).
+- tilde C_j starts at the first batch estimate C_hat_j (the paper gives no initial value).
+- Every lambda_j is updated every step, in both schedules.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from .buffer import Batch
+from .config import LexiSafeConfig
+from .losses import (
+    awr_loss,
+    cost_phase_policy_loss,
+    expectile_loss,
+    lagrange_update,
+    reward_phase_policy_loss,
+    smooth_cost_estimate,
+    td_loss,
+)
+from .networks import CategoricalPolicy, Critics, GaussianPolicy, soft_update
+
+__all__ = [
+    "NonFiniteLossError",
+    "LexiSafeTrainer",
+    "IQLTrainer",
+    "WeightedIQLTrainer",
+    "BCTrainer",
+    "ALGORITHMS",
+    "build_policy",
+    "build_trainer",
+]
+
+ALGORITHMS = ("lexisafe", "iql", "weighted_iql", "bc_all", "bc_safe")
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; ``loss`` names it, ``step`` is the update that produced it."""
+
+    def __init__(self, loss: str, step: int, value: float, checkpoint: str | None = None):
+        where = f"; last good checkpoint: {checkpoint}" if checkpoint else ""
+        super().__init__(f"loss {loss!r} is {value} at step {step}{where}")
+        self.loss, self.step, self.value, self.checkpoint = loss, step, value, checkpoint
+
+
+def _check(name: str, loss: torch.Tensor, step: int) -> float:
+    value = float(loss.detach())
+    if not torch.isfinite(loss.detach()):
+        raise NonFiniteLossError(name, step, value)
+    return value
+
+
+class BCTrainer:
+    """Behaviour cloning: minimise ``-E[log pi(a|s)]`` (BC-All on all the data, BC-Safe on the
+    safe trajectories; the trainer is the same, the buffer differs)."""
+
+    def __init__(self, config: LexiSafeConfig, policy: torch.nn.Module):
+        self.config = config
+        self.policy = policy
+        self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.actor_lr)
+        self.step = 0
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step on the NLL of the batch's actions."""
+        loss = -self.policy.log_prob(batch.obs, batch.act).mean(-1).sum()
+        value = _check("policy_loss_bc", loss, self.step)
+        self.policy_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.policy_opt.step()
+        self.step += 1
+        return {"policy_loss_bc": value / self.config.n_agents}
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-for-bit."""
+        return {
+            "policy": self.policy.state_dict(),
+            "policy_opt": self.policy_opt.state_dict(),
+            "step": self.step,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        self.policy.load_state_dict(state["policy"])
+        self.policy_opt.load_state_dict(state["policy_opt"])
+        self.step = int(state["step"])
+
+
+class IQLTrainer:
+    """IQL (eq_3, eq_4, AWR) on the reward only: the base of the critic-based trainers.
+
+    ``critics`` must have one objective per signal of ``signals()`` (1 for IQL).
+    """
+
+    def __init__(self, config: LexiSafeConfig, policy: torch.nn.Module, critics: Critics):
+        self.config = config
+        self.policy = policy
+        self.critics = critics
+        self.critic_opt = torch.optim.Adam(
+            list(critics.q.parameters()) + list(critics.v.parameters()), lr=config.critic_lr
+        )
+        self.policy_opts = [
+            torch.optim.Adam(policy.parameters(), lr=config.actor_lr)
+            for _ in range(self.n_policy_phases)
+        ]
+        M = critics.n_objectives
+        self.xi = torch.tensor([config.xi_reward] + [config.xi_cost] * (M - 1))
+        self.step = 0
+
+    n_policy_phases = 1
+
+    # -- pieces -------------------------------------------------------------------------
+    def signals(self, batch: Batch) -> torch.Tensor:
+        """The per-objective signals ``(G, M, N)``: here the reward alone."""
+        return batch.rew.unsqueeze(1)
+
+    def critic_step(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+        """One step of all Q and V networks; returns the advantages ``(G, M, N)``, ``V(s)``
+        ``(G, M, N)`` after the step, and the losses."""
+        cfg, crit = self.config, self.critics
+        signal = self.signals(batch)
+        with torch.no_grad():
+            v_next = crit.values(batch.next_obs)
+            q_t = crit.q_values(batch.obs, batch.act, target=True)  # (G, T, M, N)
+            q_t = torch.cat([q_t[:, :, :1].amin(1), q_t[:, :, 1:].amax(1)], dim=1)
+        q = crit.q_values(batch.obs, batch.act)
+        q_loss = td_loss(
+            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], cfg.gamma
+        ).mean(-1)  # (G, T, M)
+        v = crit.values(batch.obs)
+        v_loss = expectile_loss(q_t - v, self.xi[:, None]).mean(-1)  # (G, M)
+        q_sum, v_sum = q_loss.sum(), v_loss.sum()
+        info = {
+            "q_loss": _check("q_loss", q_sum, self.step),
+            "v_loss": _check("v_loss", v_sum, self.step),
+        }
+        self.critic_opt.zero_grad(set_to_none=True)
+        (q_sum + v_sum).backward()
+        self.critic_opt.step()
+        with torch.no_grad():
+            v_new = crit.values(batch.obs)
+            adv = q_t - v_new
+        soft_update(crit.q_target, crit.q, cfg.tau)
+        G = cfg.n_agents
+        info["q_loss"] /= G
+        info["v_loss"] /= G
+        return adv, v_new, info
+
+    def policy_step(self, phase: int, name: str, batch: Batch, loss_fn) -> float:
+        """One Adam step (phase ``phase``'s optimiser) on ``loss_fn(log pi(a|s))`` summed
+        over agents."""
+        logp = self.policy.log_prob(batch.obs, batch.act)
+        loss = loss_fn(logp).sum()
+        value = _check(name, loss, self.step)
+        opt = self.policy_opts[phase]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return value / self.config.n_agents
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One IQL gradient step: critics, then AWR on ``exp(beta_r A^r)``."""
+        adv, _, info = self.critic_step(batch)
+        cfg = self.config
+        info["policy_loss_reward"] = self.policy_step(
+            0,
+            "policy_loss_reward",
+            batch,
+            lambda logp: awr_loss(logp, cfg.beta_r * adv[:, 0], cfg.exp_clip),
+        )
+        self.step += 1
+        return info
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-for-bit."""
+        return {
+            "policy": self.policy.state_dict(),
+            "critics": self.critics.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "policy_opts": [o.state_dict() for o in self.policy_opts],
+            "step": self.step,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        self.policy.load_state_dict(state["policy"])
+        self.critics.load_state_dict(state["critics"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        for o, s in zip(self.policy_opts, state["policy_opts"], strict=True):
+            o.load_state_dict(s)
+        self.step = int(state["step"])
+
+
+class WeightedIQLTrainer(IQLTrainer):
+    """IQL on the flat reward ``r - sum_j w_j c_j`` (the paper's weighted-IQL ablation)."""
+
+    def __init__(
+        self,
+        config: LexiSafeConfig,
+        policy: torch.nn.Module,
+        critics: Critics,
+        cost_weights: Sequence[float],
+    ):
+        super().__init__(config, policy, critics)
+        self.cost_weights = torch.tensor([float(w) for w in cost_weights])
+
+    def signals(self, batch: Batch) -> torch.Tensor:
+        """``(G, 1, N)``: ``r - c @ w``."""
+        if batch.cost.shape[-1] != len(self.cost_weights):
+            raise ValueError(
+                f"cost_weights: {len(self.cost_weights)} weights for {batch.cost.shape[-1]} costs"
+            )
+        return (batch.rew - batch.cost @ self.cost_weights).unsqueeze(1)
+
+
+class LexiSafeTrainer(IQLTrainer):
+    """LexiSafe-SC (Algorithm ``alg:algorithm``, K = 1) and -MC
+    (Algorithm ``alg:lexisafe_multi_single_theta_clean``, K >= 1).
+
+    Critics have ``1 + K`` objectives: the reward, then the costs in dataset column order;
+    ``config.order`` gives the priority in which the cost phases run. Policy phases are
+    indexed ``0..K-1`` (cost phases, in priority order) and ``K`` (reward).
+    """
+
+    def __init__(self, config: LexiSafeConfig, policy: torch.nn.Module, critics: Critics):
+        K = critics.n_objectives - 1
+        if K != config.n_costs:
+            raise ValueError(f"kappa: {config.n_costs} thresholds, the critics have {K} costs")
+        self.n_policy_phases = K + 1
+        super().__init__(config, policy, critics)
+        self.K = K
+        G = config.n_agents
+        self.kappa = torch.tensor(config.kappa)
+        self.lam = torch.full((G, K), float(config.lambda_init))
+        self.c_tilde = torch.zeros(G, K)
+        self.c_tilde_started = False
+        self.phase = 0 if config.schedule == "sequential" else -1
+        self.phase_step = 0
+
+    def signals(self, batch: Batch) -> torch.Tensor:
+        """``(G, 1 + K, N)``: the reward then each cost."""
+        return torch.cat([batch.rew.unsqueeze(1), batch.cost.transpose(1, 2)], dim=1)
+
+    def _cost_phase(self, j: int, batch: Batch, adv: torch.Tensor) -> float:
+        cfg = self.config
+        i = cfg.order[j]
+        prev = list(cfg.order[:j]) if cfg.cost_phase_lagrange else []
+        lam_prev, adv_prev = self.lam[:, prev], adv[:, [1 + p for p in prev]]
+        return self.policy_step(
+            j,
+            f"policy_loss_cost{i}",
+            batch,
+            lambda logp: cost_phase_policy_loss(
+                logp,
+                adv[:, 1 + i],
+                cfg.beta_c,
+                clip=cfg.exp_clip,
+                lam_prev=lam_prev,
+                adv_prev=adv_prev,
+                variant=cfg.variant,
+            ),
+        )
+
+    def _reward_phase(self, batch: Batch, adv: torch.Tensor) -> float:
+        cfg = self.config
+        return self.policy_step(
+            self.K,
+            "policy_loss_reward",
+            batch,
+            lambda logp: reward_phase_policy_loss(
+                logp,
+                adv[:, 0],
+                adv[:, 1:],
+                self.lam,
+                cfg.beta_r,
+                clip=cfg.exp_clip,
+                variant=cfg.variant,
+            ),
+        )
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step of Algorithm 2 (Algorithm 1 when K = 1 and alpha = 1)."""
+        cfg = self.config
+        adv, v_new, info = self.critic_step(batch)  # lines 4-8
+        c_hat = v_new[:, 1:].mean(-1)  # line 9: (G, K)
+        if self.c_tilde_started:
+            self.c_tilde = smooth_cost_estimate(self.c_tilde, c_hat, cfg.alpha)  # line 10
+        else:
+            self.c_tilde, self.c_tilde_started = c_hat.clone(), True
+        self.lam = lagrange_update(self.lam, self.c_tilde, self.kappa, cfg.lambda_lr)  # 12
+        if cfg.schedule == "interleaved":
+            for j in range(self.K):  # lines 11-14
+                info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)
+            info["policy_loss_reward"] = self._reward_phase(batch, adv)  # lines 15-17
+        elif self.phase < self.K:
+            j = self.phase
+            info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)
+            self.phase_step += 1
+            i = cfg.order[j]
+            met = bool((self.c_tilde[:, i] <= self.kappa[i]).all())
+            if (
+                met and self.phase_step >= cfg.phase_min_steps
+            ) or self.phase_step >= cfg.phase_steps:
+                self.phase, self.phase_step = self.phase + 1, 0
+        else:
+            info["policy_loss_reward"] = self._reward_phase(batch, adv)
+            self.phase_step += 1
+        for i in range(self.K):
+            info[f"lambda{i}"] = float(self.lam[:, i].mean())
+            info[f"c_hat{i}"] = float(c_hat[:, i].mean())
+            info[f"c_tilde{i}"] = float(self.c_tilde[:, i].mean())
+        info["phase"] = float(self.phase)
+        self.step += 1
+        return info
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-for-bit."""
+        state = super().state_dict()
+        state.update(
+            lam=self.lam.clone(),
+            c_tilde=self.c_tilde.clone(),
+            c_tilde_started=self.c_tilde_started,
+            phase=self.phase,
+            phase_step=self.phase_step,
+        )
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        super().load_state_dict(state)
+        self.lam = state["lam"].clone()
+        self.c_tilde = state["c_tilde"].clone()
+        self.c_tilde_started = bool(state["c_tilde_started"])
+        self.phase = int(state["phase"])
+        self.phase_step = int(state["phase_step"])
+
+
+def build_policy(
+    config: LexiSafeConfig,
+    obs_dim: int,
+    action_dim: int,
+    discrete: bool,
+    generator: torch.Generator,
+    max_action: float = 1.0,
+) -> torch.nn.Module:
+    """The policy network the config asks for: categorical (discrete) or Gaussian."""
+    kw = dict(
+        hidden=config.hidden,
+        n_layers=config.n_layers,
+        n_agents=config.n_agents,
+        generator=generator,
+    )
+    if discrete:
+        return CategoricalPolicy(obs_dim, action_dim, **kw)
+    return GaussianPolicy(
+        obs_dim,
+        action_dim,
+        max_action=max_action,
+        log_std_min=config.log_std_min,
+        log_std_max=config.log_std_max,
+        **kw,
+    )
+
+
+def build_trainer(
+    config: LexiSafeConfig,
+    *,
+    obs_dim: int,
+    action_dim: int,
+    discrete: bool,
+    n_costs: int,
+    algorithm: str = "lexisafe",
+    cost_weights: Sequence[float] | None = None,
+    max_action: float = 1.0,
+):
+    """Build the networks (seeded by ``config.seed``) and the trainer of ``algorithm``
+    (one of ``ALGORITHMS``; ``bc_all`` and ``bc_safe`` both give a ``BCTrainer``)."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm = {algorithm!r}: expected one of {ALGORITHMS}")
+    gen = torch.Generator().manual_seed(config.seed)
+    policy = build_policy(config, obs_dim, action_dim, discrete, gen, max_action)
+    if algorithm in ("bc_all", "bc_safe"):
+        return BCTrainer(config, policy)
+    M = 1 + n_costs if algorithm == "lexisafe" else 1
+    critics = Critics(
+        obs_dim,
+        action_dim,
+        discrete,
+        M,
+        hidden=config.hidden,
+        n_layers=config.n_layers,
+        twin=config.twin_critics,
+        n_agents=config.n_agents,
+        generator=gen,
+    )
+    if algorithm == "lexisafe":
+        return LexiSafeTrainer(config, policy, critics)
+    if algorithm == "iql":
+        return IQLTrainer(config, policy, critics)
+    if cost_weights is None:
+        raise ValueError("weighted_iql: pass cost_weights (one weight per cost)")
+    return WeightedIQLTrainer(config, policy, critics, cost_weights)

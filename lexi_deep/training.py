@@ -1,0 +1,182 @@
+"""The training loop: seeded sampling, progress, JSONL metrics, checkpoints, exact resume.
+
+Resuming from a checkpoint reproduces an uninterrupted run bit for bit: the checkpoint holds
+the trainer's full state (parameters, Adam moments, multipliers, smoothed estimates, phase)
+and the sampling generator's state, and CPU float32 kernels are deterministic.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .buffer import ReplayBuffer, safe_trajectory_mask
+from .config import LexiSafeConfig
+from .trainers import ALGORITHMS, NonFiniteLossError, build_trainer
+
+__all__ = ["TrainResult", "train", "sampling_generator", "save_checkpoint", "load_checkpoint"]
+
+
+@dataclass
+class TrainResult:
+    """What ``train`` returns: the trainer, its buffer, and the logged metrics."""
+
+    trainer: Any
+    buffer: ReplayBuffer
+    history: list[dict[str, float]] = field(default_factory=list)
+    steps: int = 0
+
+
+def sampling_generator(seed: int) -> torch.Generator:
+    """The minibatch generator of a run: a stream derived from ``seed``, distinct from the
+    parameter-initialisation stream (which uses ``seed`` itself)."""
+    s = int(np.random.SeedSequence([seed, 1]).generate_state(1, dtype=np.uint64)[0] >> 1)
+    return torch.Generator().manual_seed(s)
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    trainer: Any,
+    generator: torch.Generator,
+    step: int,
+    config: LexiSafeConfig,
+    algorithm: str,
+) -> None:
+    """Write a checkpoint atomically (a temporary file, then ``os.replace``)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(
+        {
+            "trainer": trainer.state_dict(),
+            "generator": generator.get_state(),
+            "step": step,
+            "config": asdict(config),
+            "algorithm": algorithm,
+        },
+        tmp,
+    )
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a checkpoint written by ``save_checkpoint``."""
+    return torch.load(path, weights_only=False)
+
+
+def train(
+    config: LexiSafeConfig,
+    dataset: Any,
+    steps: int,
+    *,
+    algorithm: str = "lexisafe",
+    cost_weights: Any = None,
+    kappa_episode: Any = None,
+    log_every: int = 100,
+    metrics_path: str | os.PathLike | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    n_states: int | None = None,
+    n_actions: int | None = None,
+    features: Any = None,
+    max_action: float = 1.0,
+    buffer: ReplayBuffer | None = None,
+) -> TrainResult:
+    """Train ``algorithm`` (one of ``ALGORITHMS``) on ``dataset`` until ``steps`` gradient
+    steps in total have run.
+
+    Args:
+        config: hyperparameters (``config.seed`` seeds initialisation and sampling).
+        dataset: DSRL-layout mapping or ``OfflineDataset`` (see ``ReplayBuffer``).
+        steps: total number of gradient steps (including those of a resumed checkpoint).
+        cost_weights: weights w_j of ``weighted_iql``.
+        kappa_episode: per-episode cost budgets of ``bc_safe``'s trajectory filter.
+        log_every: metrics (averaged over agents) are recorded every this many steps and
+            appended as one JSON object per line to ``metrics_path`` if given.
+        checkpoint_path, checkpoint_every: write a checkpoint every so many steps and at
+            the end; with ``resume=True`` and an existing file, continue from it.
+        progress: a one-line progress display on stderr.
+        n_states, n_actions, features, max_action: passed to the buffer / Gaussian policy.
+        buffer: a prebuilt buffer (skips building one from ``dataset``).
+
+    Raises:
+        NonFiniteLossError: a loss became NaN or inf; names the loss and the step, and the
+            last good checkpoint (which is left untouched).
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm = {algorithm!r}: expected one of {ALGORITHMS}")
+    if steps < 0:
+        raise ValueError(f"steps = {steps}: must be >= 0")
+    if buffer is None:
+        mask = None
+        if algorithm == "bc_safe":
+            if kappa_episode is None:
+                raise ValueError("bc_safe: pass kappa_episode (per-episode cost budgets)")
+            mask = safe_trajectory_mask(dataset, kappa_episode)
+        buffer = ReplayBuffer(
+            dataset, n_states=n_states, n_actions=n_actions, features=features, mask=mask
+        )
+    trainer = build_trainer(
+        config,
+        obs_dim=buffer.obs_dim,
+        action_dim=buffer.action_dim,
+        discrete=buffer.discrete,
+        n_costs=buffer.n_costs,
+        algorithm=algorithm,
+        cost_weights=cost_weights,
+        max_action=max_action,
+    )
+    gen = sampling_generator(config.seed)
+    start = 0
+    last_good: str | None = None
+    if resume and checkpoint_path is not None and Path(checkpoint_path).exists():
+        ckpt = load_checkpoint(checkpoint_path)
+        if ckpt["config"] != asdict(config) or ckpt["algorithm"] != algorithm:
+            raise ValueError(f"{checkpoint_path}: written with another config or algorithm")
+        trainer.load_state_dict(ckpt["trainer"])
+        gen.set_state(ckpt["generator"])
+        start = int(ckpt["step"])
+        last_good = str(checkpoint_path)
+    result = TrainResult(trainer, buffer, [], start)
+    metrics_file = open(metrics_path, "a") if metrics_path is not None else None  # noqa: SIM115
+    t0 = time.perf_counter()
+    try:
+        for step in range(start, steps):
+            batch = buffer.sample(config.batch_size, gen, config.n_agents)
+            try:
+                info = trainer.update(batch)
+            except NonFiniteLossError as err:
+                raise NonFiniteLossError(err.loss, step, err.value, last_good) from None
+            done = step + 1
+            if done % log_every == 0 or done == steps:
+                row = {"step": done, **info}
+                result.history.append(row)
+                if metrics_file is not None:
+                    metrics_file.write(json.dumps(row) + "\n")
+                    metrics_file.flush()
+                if progress:
+                    rate = (done - start) / max(time.perf_counter() - t0, 1e-9)
+                    bits = " ".join(f"{k}={v:.4g}" for k, v in list(info.items())[:4])
+                    sys.stderr.write(f"\r[{algorithm}] {done}/{steps} {rate:.0f} it/s {bits}")
+                    sys.stderr.flush()
+            if checkpoint_path is not None and (
+                (checkpoint_every and done % checkpoint_every == 0) or done == steps
+            ):
+                save_checkpoint(checkpoint_path, trainer, gen, done, config, algorithm)
+                last_good = str(checkpoint_path)
+            result.steps = done
+    finally:
+        if metrics_file is not None:
+            metrics_file.close()
+        if progress and steps > start:
+            sys.stderr.write("\n")
+    return result

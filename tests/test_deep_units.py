@@ -1,0 +1,323 @@
+"""Unit tests of lexi_deep: config, losses (hand computations), ensembles, policies, buffer."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import lexi_deep
+from lexi_deep import (
+    CategoricalPolicy,
+    Critics,
+    EnsembleMLP,
+    GaussianPolicy,
+    LexiSafeConfig,
+    ReplayBuffer,
+    awr_loss,
+    cost_phase_policy_loss,
+    episodic_to_value_threshold,
+    expectile_loss,
+    lagrange_update,
+    reward_phase_policy_loss,
+    safe_trajectory_mask,
+    smooth_cost_estimate,
+    soft_update,
+    td_loss,
+)
+
+torch.set_num_threads(1)
+
+
+# ------------------------------------------------------------------------------ config
+def test_config_defaults_are_the_papers_table():
+    c = LexiSafeConfig()
+    assert (c.batch_size, c.gamma, c.beta_c, c.beta_r) == (2048, 0.995, 1.0, 1.0)
+    assert (c.xi_reward, c.xi_cost, c.hidden, c.tau) == (0.7, 0.7, 128, 0.005)
+    assert (c.actor_lr, c.critic_lr, c.lambda_lr) == (3e-4, 3e-5, 1e-4)
+    assert c.variant == "intended" and c.schedule == "interleaved"
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("batch_size", 0),
+        ("gamma", 1.0),
+        ("gamma", -0.1),
+        ("beta_c", -1.0),
+        ("beta_r", math.nan),
+        ("xi_reward", 1.0),
+        ("xi_cost", 0.0),
+        ("actor_lr", 0.0),
+        ("critic_lr", -1.0),
+        ("lambda_lr", -1e-3),
+        ("hidden", 0),
+        ("n_layers", 0),
+        ("tau", 0.0),
+        ("tau", 1.5),
+        ("kappa", (math.nan,)),
+        ("cost_order", (0, 0)),
+        ("alpha", 0.0),
+        ("alpha", 1.1),
+        ("lambda_init", -1.0),
+        ("schedule", "random"),
+        ("phase_steps", 0),
+        ("phase_min_steps", -1),
+        ("exp_clip", 0.0),
+        ("variant", "guess"),
+        ("log_std_min", 5.0),
+        ("n_agents", 0),
+        ("seed", -1),
+    ],
+)
+def test_config_rejects_out_of_range(field, value):
+    with pytest.raises(ValueError, match=field):
+        LexiSafeConfig(**{field: value})
+
+
+def test_config_fields_have_docstrings():
+    import ast
+    import inspect
+
+    src = inspect.getsource(LexiSafeConfig)
+    tree = ast.parse(src).body[0]
+    documented = set()
+    for a, b in zip(tree.body, tree.body[1:], strict=False):
+        if (
+            isinstance(a, ast.AnnAssign)
+            and isinstance(b, ast.Expr)
+            and isinstance(b.value, ast.Constant)
+        ):
+            documented.add(a.target.id)
+    assert documented == set(LexiSafeConfig.field_names())
+
+
+def test_episodic_threshold_rule():
+    # gamma -> per-step spread: kappa/H each step, discounted geometric sum over H steps.
+    assert episodic_to_value_threshold(10.0, 10, 0.5) == pytest.approx(1.0 * (1 - 0.5**10) / 0.5)
+    assert episodic_to_value_threshold(20.0, 1000, 0.0) == pytest.approx(0.02)
+    with pytest.raises(ValueError):
+        episodic_to_value_threshold(1.0, 0, 0.9)
+
+
+# ------------------------------------------------------------------------------ losses
+def test_expectile_loss_hand_values():
+    u = torch.tensor([-2.0, 1.0, 0.0, 3.0])
+    got = expectile_loss(u, 0.7)
+    assert torch.allclose(got, torch.tensor([0.3 * 4, 0.7 * 1, 0.0, 0.7 * 9]))
+    # xi = 1/2 is half the squared error; negative control: xi=0.7 is not symmetric
+    assert torch.allclose(expectile_loss(u, 0.5), 0.5 * u**2)
+    assert not torch.allclose(expectile_loss(-u, 0.7), expectile_loss(u, 0.7))
+
+
+def test_td_loss_hand_value():
+    q = torch.tensor([1.0, 2.0], requires_grad=True)
+    out = td_loss(
+        q, torch.tensor([1.0, 0.0]), torch.tensor([2.0, 4.0]), torch.tensor([1.0, 0.0]), 0.5
+    )
+    # targets 1 + 0.5*2 = 2 (bootstraps), 0 (terminal)
+    assert torch.allclose(out, torch.tensor([1.0, 4.0]))
+    out.sum().backward()
+    assert torch.allclose(q.grad, torch.tensor([-2.0, 4.0]))  # target detached
+
+
+def test_awr_loss_hand_value_and_clip():
+    logp = torch.tensor([-1.0, -2.0])
+    assert awr_loss(logp, torch.tensor([0.0, math.log(2.0)]), 100.0).item() == pytest.approx(2.5)
+    assert awr_loss(torch.tensor([-1.0]), torch.tensor([10.0]), 3.0).item() == pytest.approx(3.0)
+
+
+def test_cost_phase_loss_hand_value_same_in_both_variants():
+    logp = torch.tensor([-1.0, -0.5])
+    adv = torch.tensor([1.0, -1.0])
+    want = -(math.exp(-2.0) * -1.0 + math.exp(2.0) * -0.5) / 2
+    for v in ("printed", "intended"):
+        assert cost_phase_policy_loss(
+            logp, adv, 2.0, clip=100.0, variant=v
+        ).item() == pytest.approx(want, rel=1e-6)
+    # Lagrange term of higher-priority costs: exponent - lam_i A_i
+    lam = torch.tensor([0.5])
+    adv_prev = torch.tensor([[2.0, 0.0]])
+    want2 = -(math.exp(-2.0 - 1.0) * -1.0 + math.exp(2.0) * -0.5) / 2
+    got = cost_phase_policy_loss(logp, adv, 2.0, clip=100.0, lam_prev=lam, adv_prev=adv_prev)
+    assert got.item() == pytest.approx(want2, rel=1e-6)
+
+
+def test_reward_phase_loss_hand_value_and_printed_sign():
+    logp = torch.tensor([-1.0, -2.0])
+    adv_r = torch.tensor([0.5, 0.0])
+    adv_c = torch.tensor([[1.0, -1.0]])
+    lam = torch.tensor([0.25])
+    w = [math.exp(2 * 0.5 - 0.25), math.exp(0.25)]  # exp(beta_r A^r - lam A^c), beta_r = 2
+    want = -(w[0] * -1.0 + w[1] * -2.0) / 2
+    got = reward_phase_policy_loss(logp, adv_r, adv_c, lam, 2.0, clip=100.0)
+    assert got.item() == pytest.approx(want, rel=1e-6)
+    printed = reward_phase_policy_loss(logp, adv_r, adv_c, lam, 2.0, clip=100.0, variant="printed")
+    assert printed.item() == pytest.approx(-want, rel=1e-6)
+
+
+def test_printed_reward_loss_pushes_probability_away_from_the_best_action():
+    """One gradient step on a 2-action softmax: 'intended' raises pi(best), 'printed' lowers
+    it (the sign issue of the loss after eq_11)."""
+    act = torch.tensor([0, 1])
+    adv_r = torch.tensor([1.0, -1.0])  # action 0 is better
+    adv_c = torch.zeros(1, 2)
+    lam = torch.zeros(1)
+    moved = {}
+    for v in ("intended", "printed"):
+        theta = torch.zeros(2, requires_grad=True)
+        logp = torch.log_softmax(theta, 0)[act]
+        reward_phase_policy_loss(logp, adv_r, adv_c, lam, 1.0, clip=100.0, variant=v).backward()
+        with torch.no_grad():
+            moved[v] = torch.softmax(theta - 0.1 * theta.grad, 0)[0].item() - 0.5
+    assert moved["intended"] > 0 > moved["printed"]
+
+
+def test_lagrange_update_and_smoothing():
+    lam = torch.tensor([0.0, 1.0])
+    got = lagrange_update(lam, torch.tensor([3.0, 0.0]), torch.tensor([1.0, 5.0]), 0.1)
+    assert torch.allclose(got, torch.tensor([0.2, 0.5]))
+    got = lagrange_update(lam, torch.tensor([0.0, 0.0]), torch.tensor([1.0, 50.0]), 0.1)
+    assert torch.allclose(got, torch.tensor([0.0, 0.0]))  # projected onto lambda >= 0
+    s = smooth_cost_estimate(torch.tensor([1.0]), torch.tensor([3.0]), 0.25)
+    assert s.item() == pytest.approx(1.5)
+
+
+# ------------------------------------------------------------------------------ networks
+def test_ensemble_forward_equals_each_member_forward():
+    g = torch.Generator().manual_seed(0)
+    net = EnsembleMLP(5, 3, 7, 2, (2, 3), g)
+    x = torch.randn(2, 3, 11, 5, generator=g)
+    out = net(x)
+    assert out.shape == (2, 3, 11, 3)
+    for i in range(2):
+        for j in range(3):
+            ref = net.member((i, j))(x[i, j])
+            assert torch.allclose(out[i, j], ref, atol=1e-6)
+    # broadcast input: one x for all members
+    out_b = net(x[:1, :1].expand(2, 3, -1, -1))
+    assert torch.allclose(net(x[:1, :1]), out_b, atol=1e-6)
+    # negative control: members differ
+    assert not torch.allclose(out[0, 0], out[1, 2])
+
+
+def test_critics_gather_and_twin_shapes():
+    g = torch.Generator().manual_seed(1)
+    crit = Critics(4, 3, True, 3, hidden=8, n_layers=1, twin=True, n_agents=2, generator=g)
+    obs = torch.randn(2, 6, 4, generator=g)
+    act = torch.randint(0, 3, (2, 6), generator=g)
+    q = crit.q_values(obs, act)
+    assert q.shape == (2, 2, 3, 6)
+    full = crit.q(obs[:, None, None])
+    for n in range(6):
+        assert torch.allclose(q[1, 0, 2, n], full[1, 0, 2, n, act[1, n]])
+    assert crit.values(obs).shape == (2, 3, 6)
+    assert torch.equal(crit.q_values(obs, act, target=True), q)  # target starts as a copy
+    cont = Critics(4, 2, False, 2, hidden=8, n_layers=1, twin=False, n_agents=1, generator=g)
+    assert cont.q_values(obs[:1], torch.randn(1, 6, 2)).shape == (1, 1, 2, 6)
+
+
+def test_soft_update_is_polyak():
+    g = torch.Generator().manual_seed(2)
+    a, b = EnsembleMLP(2, 1, 3, 1, (1,), g), EnsembleMLP(2, 1, 3, 1, (1,), g)
+    wa, wb = a.layers[0].weight.clone(), b.layers[0].weight.clone()
+    soft_update(a, b, 0.25)
+    assert torch.allclose(a.layers[0].weight, 0.75 * wa + 0.25 * wb)
+
+
+def test_policies_normalised_and_clamped():
+    g = torch.Generator().manual_seed(3)
+    pol = CategoricalPolicy(4, 3, hidden=8, n_layers=1, n_agents=2, generator=g)
+    obs = torch.randn(2, 5, 4, generator=g)
+    lp = torch.stack([pol.log_prob(obs, torch.full((2, 5), a)) for a in range(3)], -1)
+    assert torch.allclose(lp.exp().sum(-1), torch.ones(2, 5), atol=1e-6)
+    gp = GaussianPolicy(
+        4,
+        2,
+        hidden=8,
+        n_layers=1,
+        n_agents=1,
+        generator=g,
+        max_action=2.0,
+        log_std_min=-1.0,
+        log_std_max=0.5,
+    )
+    with torch.no_grad():
+        gp.log_std.fill_(5.0)
+    mean, std = gp.mean_std(obs[:1])
+    assert mean.abs().max() <= 2.0 and torch.allclose(std, torch.tensor(math.exp(0.5)))
+    a = torch.zeros(1, 5, 2)
+    ref = torch.distributions.Normal(mean, std).log_prob(a).sum(-1)
+    assert torch.allclose(gp.log_prob(obs[:1], a), ref)
+
+
+# ------------------------------------------------------------------------------ buffer
+def _toy_dataset(N=40, S=4, A=2, K=2, seed=0):
+    rng = np.random.default_rng(seed)
+    s, a, s2 = rng.integers(0, S, N), rng.integers(0, A, N), rng.integers(0, S, N)
+    term = np.zeros(N, bool)
+    term[19] = True
+    to = np.zeros(N, bool)
+    to[-1] = True
+    costs = rng.random((N, K))
+    return {
+        "observations": np.eye(S)[s],
+        "actions": a,
+        "rewards": rng.random(N),
+        "costs": costs,
+        "next_observations": np.eye(S)[s2],
+        "terminals": term,
+        "timeouts": to,
+        "states": s,
+        "next_states": s2,
+    }
+
+
+def test_buffer_one_hot_float32_and_seeded_sampling():
+    ds = _toy_dataset()
+    buf = ReplayBuffer(ds, n_states=6)
+    assert buf.obs.dtype == torch.float32 and buf.obs.shape == (40, 6)
+    assert torch.equal(buf.obs.argmax(1), torch.as_tensor(ds["states"]))
+    assert buf.not_done[19] == 0 and buf.not_done[39] == 1  # timeouts still bootstrap
+    b1 = buf.sample(8, torch.Generator().manual_seed(5), n_agents=3)
+    b2 = buf.sample(8, torch.Generator().manual_seed(5), n_agents=3)
+    assert b1.obs.shape == (3, 8, 6) and b1.cost.shape == (3, 8, 2)
+    assert all(torch.equal(x, y) for x, y in zip(b1, b2, strict=True))
+    b3 = buf.sample(8, torch.Generator().manual_seed(6), n_agents=3)
+    assert not torch.equal(b1.act, b3.act)
+    feats = np.arange(12, dtype=float).reshape(6, 2)
+    assert ReplayBuffer(ds, n_states=6, features=feats).obs.shape == (40, 2)
+    one = dict(ds, costs=ds["costs"][:, 0])
+    assert ReplayBuffer(one).cost.shape == (40, 1)
+
+
+def test_buffer_rejects_bad_data():
+    ds = _toy_dataset()
+    with pytest.raises(ValueError, match="rewards"):
+        ReplayBuffer(dict(ds, rewards=ds["rewards"][:-1]))
+    bad = dict(ds, costs=ds["costs"].copy())
+    bad["costs"][3, 1] = np.nan
+    with pytest.raises(ValueError, match="costs"):
+        ReplayBuffer(bad)
+
+
+def test_safe_trajectory_mask():
+    ds = _toy_dataset()
+    tot = [ds["costs"][:20].sum(0), ds["costs"][20:].sum(0)]
+    kap = np.maximum(tot[0], tot[1]) - 1e-9
+    kap[0] = tot[0][0] + 1e-9  # first trajectory fits in cost 0
+    m = safe_trajectory_mask(ds, [1e9, 1e9])
+    assert m.all()
+    m = safe_trajectory_mask(ds, [tot[0][0] + 1e-9, tot[0][1] + 1e-9])
+    want_first = True
+    want_second = bool((tot[1] <= tot[0] + 1e-9).all())
+    assert m[:20].all() == want_first and m[20:].all() == want_second
+
+
+def test_public_names_have_docstrings():
+    for name in lexi_deep.__all__:
+        obj = getattr(lexi_deep, name)
+        if callable(obj):
+            assert obj.__doc__, name
