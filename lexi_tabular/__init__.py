@@ -73,6 +73,21 @@ from .generators import (
     render_gridworld,
     state_count_family,
 )
+from .solvers import (
+    Duals,
+    KLBall,
+    LexicographicResult,
+    OccupancyProgram,
+    Solution,
+    SolverInaccurateWarning,
+    StageResult,
+    Support,
+    occupancy_kl,
+    policy_from_occupancy,
+    solve_cmdp,
+    solve_kl_dataset_weighted,
+    solve_lexicographic,
+)
 
 __all__ = [
     "ROW_SUM_TOL",
@@ -142,4 +157,17 @@ __all__ = [
     "horizon_family",
     "render_gridworld",
     "state_count_family",
+    "Duals",
+    "KLBall",
+    "LexicographicResult",
+    "OccupancyProgram",
+    "Solution",
+    "SolverInaccurateWarning",
+    "StageResult",
+    "Support",
+    "occupancy_kl",
+    "policy_from_occupancy",
+    "solve_cmdp",
+    "solve_kl_dataset_weighted",
+    "solve_lexicographic",
 ]
