@@ -1,0 +1,200 @@
+"""Shared pieces of the checks: the measurement record, example strategies, the runner.
+
+An *example* is a dict: ``m`` (the CMDP), policies (keys starting with ``pi``), arrays
+(``Q_hat``, ...), numbers (``xi``, ``beta``) and the signal name ``nu`` (``"r"``, ``"c0"``).
+Derived policies (the optimum, a greedy or AWR policy) are computed when the example is
+drawn and stored in it, so a gap function needs only the backend's exact operations and
+runs unchanged in float64 and in rational arithmetic.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from hypothesis import strategies as st
+
+import lexi_tabular.evaluation as ev
+from lexi_tabular.strategies import cmdps, policies, q_functions
+
+from ..exact import COUNTEREXAMPLE_DIR, awr_policy, expectile_values, save_counterexample
+from ..search import adversarial_search, search_budget
+
+__all__ = [
+    "Measurement",
+    "VERDICTS",
+    "lemma_setting",
+    "comparator_setting",
+    "inequality_check",
+    "GAPS",
+    "register_gap",
+    "rel_path",
+    "sup",
+    "v_hat",
+]
+
+VERDICTS = ("holds", "refuted", "consistent", "inconsistent", "inconclusive")
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """A measured verdict, the figure behind it, and where the evidence is."""
+
+    verdict: str
+    figure: str
+    evidence: str
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+#: claim id -> gap function, for re-checking stored counterexamples exactly.
+GAPS: dict[str, Callable] = {}
+
+
+def register_gap(claim_id: str, gap: Callable) -> Callable:
+    """Record ``gap`` as the one that decides ``claim_id``."""
+    GAPS[claim_id] = gap
+    return gap
+
+
+def rel_path(p: Path) -> str:
+    """``p`` relative to the repository root."""
+    try:
+        return str(Path(p).resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(p)
+
+
+def sup(x: np.ndarray) -> Any:
+    """``max |x|`` (sup norm) in any arithmetic."""
+    return np.abs(x).max()
+
+
+def v_hat(ex: dict[str, Any], Q: np.ndarray, kind: str) -> np.ndarray:
+    """The state value an estimate ``Q`` induces: ``"pi"``: ``E_{a~pi*} Q`` (the proof's
+    ``V_hat``); ``"iql"``: the ``xi``-expectile of ``Q(s, .)`` under ``pi_b`` (eq_4 / eq_6)."""
+    if kind == "pi":
+        return np.einsum("sa,sa->s", ex["pi_star"], Q)
+    return expectile_values(Q, ex["pi_b"], ex["xi"])
+
+
+# ----------------------------------------------------------------------------- strategies
+_SMALL = dict(min_S=1, max_S=4, min_A=1, max_A=3, max_gamma=0.95)
+
+
+@st.composite
+def lemma_setting(draw, *, two_q: bool = False, delta_bound: float = 5.0):
+    """``m, pi, pi_b`` (full support, so Assumption 1 holds), ``Q_hat = Q^pi + delta``."""
+    m = draw(cmdps(min_K=0, max_K=0, **_SMALL))
+    pi = draw(policies(m.S, m.A))
+    pi_b = draw(policies(m.S, m.A, min_prob=0.05 if m.A <= 10 else 0.0))
+    _, Q = ev.evaluate_nu(m, pi, m.r)
+    ex = {
+        "m": m,
+        "pi": pi,
+        "pi_b": pi_b,
+        "nu": "r",
+        "Q_hat": Q + draw(q_functions(m.S, m.A, bound=delta_bound)),
+    }
+    if two_q:
+        ex["Q1"] = draw(q_functions(m.S, m.A, bound=delta_bound))
+        ex["Q2"] = draw(q_functions(m.S, m.A, bound=delta_bound))
+    return ex
+
+
+@st.composite
+def comparator_setting(
+    draw,
+    *,
+    nu: str = "c0",
+    pi_safe: str = "arbitrary",
+    pi_star: str = "optimal",
+    beta: float = 1.0,
+    xi: float = 0.7,
+    delta_bound: float = 5.0,
+):
+    """The setting of theorem_1 (``nu = "c0"``, minimise) or theorem_2 (``nu = "r"``).
+
+    ``pi_star``: ``"optimal"`` (policy iteration: the optimum of Definition 1 with the KL
+    ball large enough to be inactive) or ``"arbitrary"``. ``Q_hat = Q^{pi*} + delta``.
+    ``pi_safe``: ``"arbitrary"``, ``"greedy"`` (greedy in ``Q_hat``) or ``"awr"`` (IQL's
+    policy extraction: ``pi_b exp(beta A_hat)`` normalised, ``A_hat = Q_hat - V_hat_iql``,
+    with the sign that lowers cost / raises reward).
+    """
+    m = draw(cmdps(min_K=1, max_K=1, **_SMALL))
+    maximize = nu == "r"
+    sig = m.r if maximize else m.c[0]
+    if pi_star == "optimal":
+        p_star, _ = ev.policy_iteration(m, sig, maximize=maximize)
+    else:
+        p_star = draw(policies(m.S, m.A))
+    pi_b = draw(policies(m.S, m.A, min_prob=0.05))
+    _, Q_star = ev.evaluate_nu(m, p_star, sig)
+    Q_hat = Q_star + draw(q_functions(m.S, m.A, bound=delta_bound))
+    ex = {"m": m, "pi_star": p_star, "pi_b": pi_b, "Q_hat": Q_hat, "nu": nu, "xi": xi, "beta": beta}
+    if pi_safe == "arbitrary":
+        ex["pi_safe"] = draw(policies(m.S, m.A))
+    elif pi_safe == "greedy":
+        ex["pi_safe"] = ev.greedy_policy(Q_hat, maximize=maximize)
+    else:
+        A_hat = Q_hat - v_hat(ex, Q_hat, "iql")[:, None]
+        ex["pi_safe"] = awr_policy(pi_b, A_hat if maximize else -A_hat, beta)
+    return ex
+
+
+# ----------------------------------------------------------------------------- runner
+def _write_allowed(path: Path) -> bool:
+    return not path.exists() or os.environ.get("LEXISAFE_WRITE_COUNTEREXAMPLES") == "1"
+
+
+def _shape(ex: dict[str, Any]) -> str:
+    if "m" not in ex:
+        return "parameters " + ", ".join(f"{k}={v:.4g}" for k, v in sorted(ex.items()))
+    m = ex["m"]
+    return f"S={m.S}, A={m.A}, gamma={m.gamma:.4g}"
+
+
+def inequality_check(
+    claim_id: str,
+    strategy,
+    gap: Callable,
+    *,
+    budget: float = 2.0,
+    what: str = "lhs <= rhs",
+) -> Callable[[], Measurement]:
+    """A check function: adversarial search of ``gap`` over ``strategy``.
+
+    No violation: ``holds`` (how many examples, the worst relative gap). A violation: the
+    minimal example is saved to ``counterexamples/<claim_id>.json`` (written when absent or
+    with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``) and the verdict is ``refuted``.
+    """
+    register_gap(claim_id, gap)
+
+    def check() -> Measurement:
+        res = adversarial_search(strategy, gap, max_examples=search_budget(budget))
+        if not res.violated:
+            return Measurement(
+                "holds",
+                f"no violation of {what} in {res.n_examples} adversarial examples "
+                f"(worst (lhs-rhs)/(1+|lhs|+|rhs|) = {res.worst_gap:.3g})",
+                f"hypothesis search, profile budget {search_budget(budget)} examples",
+                {"n_examples": res.n_examples, "worst_gap": res.worst_gap},
+            )
+        path = COUNTEREXAMPLE_DIR / f"{claim_id}.json"
+        if _write_allowed(path):
+            save_counterexample(
+                claim_id, res.counterexample, {"lhs": res.lhs, "rhs": res.rhs, "inequality": what}
+            )
+        return Measurement(
+            "refuted",
+            f"lhs = {res.lhs:.6g} > rhs = {res.rhs:.6g} on {_shape(res.counterexample)} "
+            f"(minimal, after {res.n_examples} examples)",
+            rel_path(path),
+            {"lhs": res.lhs, "rhs": res.rhs, "n_examples": res.n_examples},
+        )
+
+    return check

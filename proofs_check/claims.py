@@ -1,0 +1,737 @@
+"""The claim ledger of the LexiSafe paper: one entry per claim, its expected verdict, and
+the check that measures it.
+
+Verdicts: ``holds`` (adversarial search found no violation; the figure says how much was
+searched), ``refuted`` (a shrunk counterexample, saved under ``counterexamples/`` and
+re-checked in rational arithmetic by ``test_counterexamples.py``), ``consistent`` /
+``inconsistent`` (a measured exponent inside / outside the claimed one), ``inconclusive``
+(what would decide it is written in ``plan``). ``test_ledger.py`` asserts that every
+measured verdict equals the recorded ``expected``.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .checks import alg, steps
+from .checks.common import (
+    VERDICTS,
+    Measurement,
+    comparator_setting,
+    inequality_check,
+    lemma_setting,
+)
+from .search import adversarial_search, search_budget
+
+__all__ = ["Claim", "CLAIMS", "claim", "measure", "verdicts", "Measurement", "VERDICTS"]
+
+KINDS = (
+    "exact identity",
+    "exact inequality",
+    "exact limit",
+    "asymptotic rate",
+    "algorithm behaviour",
+    "definition",
+)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim: where it is, what it says, how it is checked, what verdict is recorded."""
+
+    id: str
+    label: str
+    location: str
+    statement: str
+    kind: str
+    regime: str
+    expected: str
+    check: Callable[[], Measurement]
+    condition: str = ""
+    plan: str = ""
+
+
+def _inconclusive(plan: str) -> Callable[[], Measurement]:
+    def check() -> Measurement:
+        return Measurement("inconclusive", "not measured yet", "plan: " + plan)
+
+    return check
+
+
+# ----------------------------------------------------------------------------- custom checks
+def _loss_signs() -> Measurement:
+    rows = {}
+    for key in alg.PRINTED:
+        res = adversarial_search(
+            alg.loss_setting(key=key), alg.gap_wrong_direction, max_examples=search_budget(1.0)
+        )
+        rows[key] = "wrong direction found" if res.violated else "intended direction held"
+    wrong = [k for k, v in rows.items() if v.startswith("wrong")]
+    verdict = "refuted" if wrong else "holds"
+    evidence = "search only"
+    if wrong:
+        from .checks.common import COUNTEREXAMPLE_DIR, _write_allowed, rel_path
+        from .exact import save_counterexample
+
+        k0 = wrong[0]
+        res = adversarial_search(
+            alg.loss_setting(key=k0), alg.gap_wrong_direction, max_examples=search_budget(1.0)
+        )
+        path = COUNTEREXAMPLE_DIR / "alg.loss_signs.json"
+        if _write_allowed(path):
+            save_counterexample(
+                "alg.loss_signs",
+                res.counterexample,
+                {
+                    "lhs": res.lhs,
+                    "rhs": res.rhs,
+                    "objective": k0,
+                    "inequality": "intended first-order change <= 0",
+                },
+            )
+        evidence = rel_path(path)
+    figure = "; ".join(f"{k}: {v}" for k, v in rows.items())
+    return Measurement(verdict, figure, evidence, {"per_objective": rows})
+
+
+_lambda_search = inequality_check(
+    "alg.lambda_update", alg.lambda_setting(), alg.gap_lambda_unbiased, what="E[C_hat] = J_c(pi_b)"
+)
+
+
+def _lambda_update() -> Measurement:
+    base = _lambda_search()
+    if base.verdict != "refuted":
+        return base
+    from lexi_tabular.algorithms import tabular_iql
+
+    from .exact import load_counterexample
+
+    ex, _ = load_counterexample("alg.lambda_update")
+    m, pi_b = ex["m"], ex["pi_b"]
+    import lexi_tabular.evaluation as ev
+
+    vals = ev.evaluate(m, pi_b)
+    d_s = vals.state_occupancy
+    c_hat_07 = float(d_s @ tabular_iql(m, pi_b, nu=0, xi=0.7).V)
+    kappa = float(vals.J_c[0])
+    steps_, nu_lam = 10_000, 1e-4
+    lam_T = max(0.0, steps_ * nu_lam * (c_hat_07 - kappa))
+    fig = (
+        f"{base.figure}; with xi = 0.7: E[C_hat] = {c_hat_07:.4g} vs J_c(pi_b) = "
+        f"{kappa:.4g}; E[C_hat] does not depend on the trained policy, so with kappa = "
+        f"J_c(pi_b) lambda moves linearly: lambda_T = {lam_T:.4g} after {steps_} steps "
+        f"of nu_lam = {nu_lam}, whatever the policy does"
+    )
+    return Measurement("refuted", fig, base.evidence, base.details)
+
+
+def _def1() -> Measurement:
+    from lexi_tabular.generators import garnet
+    from lexi_tabular.solvers import solve_cmdp, solve_lexicographic
+
+    gaps, strict = [], []
+    for seed in range(5):
+        m0 = garnet(6, 3, 3, 2, 0.9, rng=seed)
+        import dataclasses
+
+        # thresholds midway between a jointly feasible point and the unconstrained optimum
+        low = solve_cmdp(m0, maximize=-(m0.c[0] + m0.c[1]), constraints={})
+        un = solve_cmdp(m0, maximize="reward", constraints={})
+        kap = 0.5 * (np.asarray(low.J_c) + np.asarray(un.J_c))
+        m = dataclasses.replace(m0, kappa=kap)
+        cm = solve_cmdp(m, maximize="reward")
+        lx = solve_lexicographic(m)
+        gaps.append(abs(cm.J_r - lx.solution.J_r) / (1 + abs(cm.J_r)))
+        st = solve_lexicographic(m, kappa=np.full(2, -np.inf), on_infeasible="relax")
+        strict.append(abs(cm.J_r - st.solution.J_r))
+    worst = max(gaps)
+    verdict = "holds" if worst < 1e-6 else "refuted"
+    fig = (
+        f"Definition 3 as printed (Pi_j = {{J_cj <= kappa_j}}) vs the CMDP eq_2 on 5 "
+        f"garnets (S=6, A=3, K=2): max relative |J_r gap| = {worst:.2g}; the strict-priority "
+        f"reading (each stage held at its argmin) differs from the CMDP optimum in J_r by "
+        f"{min(strict):.3g} to {max(strict):.3g}"
+    )
+    return Measurement(
+        verdict,
+        fig,
+        "exact LPs (lexi_tabular.solvers, HiGHS)",
+        {"gaps": gaps, "strict_loss": strict},
+    )
+
+
+# ----------------------------------------------------------------------------- the ledger
+_P = "proof of lemma_1"
+_T1 = "proof of theorem_1"
+_LEM_REGIME = (
+    "hypothesis cmdps: S<=4, A<=3, gamma<=0.95, any pi, pi_b with min prob 0.05 "
+    "(so C < inf), Q_hat = Q^pi + delta with delta in [-5, 5]; float64 search, "
+    "rational re-check of counterexamples"
+)
+_T1_REGIME = (
+    "hypothesis cmdps with one cost; pi* = exact cost-minimising policy (Definition 1 "
+    "with an inactive KL ball), pi_b min prob 0.05, Q_hat = Q^{pi*} + delta, "
+    "delta in [-5, 5], xi = 0.7"
+)
+
+
+def _rate_plan(quantity: str, exponent: str) -> str:
+    return (
+        f"issue 7: one-knob sweeps (|D| over >= 2 decades, C over >= 1 decade via "
+        f"behaviour_with_concentrability, 1/(1-gamma) over x10, several seeds); measure "
+        f"{quantity}; fit the log-log slope with scipy.stats.theilslopes + bootstrap CI; "
+        f"verdict consistent iff the CI meets {exponent}; both the paper's regime (xi=0.7, "
+        f"beta=1, tabular_iql on the empirical model) and the limit regime; separate the "
+        f"infinite-data bias (same algorithm on the true model)"
+    )
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "lemma1.contraction",
+        "lemma_1",
+        _P,
+        "for all pi, Q1, Q2: ||T^pi Q1 - T^pi Q2||_inf <= gamma ||Q1 - Q2||_inf",
+        "exact inequality",
+        _LEM_REGIME,
+        "holds",
+        inequality_check("lemma1.contraction", lemma_setting(two_q=True), steps.gap_contraction),
+    ),
+    Claim(
+        "lemma1.eq19",
+        "eq_19",
+        _P,
+        "for all pi, Q_hat: ||Q^pi - Q_hat||_inf <= ||T^pi Q_hat - Q_hat||_inf / (1 - gamma)",
+        "exact inequality",
+        _LEM_REGIME,
+        "holds",
+        inequality_check("lemma1.eq19", lemma_setting(), steps.gap_eq19),
+    ),
+    Claim(
+        "lemma1.eq20",
+        "eq_20",
+        _P,
+        "for all Q_hat (pi, pi_b under assumption_1 with C = "
+        "max d^pi/d^{pi_b}): ||T Q_hat - Q_hat||_inf <= sqrt(C E_{d^{pi_b}}[(T Q_hat - "
+        "Q_hat)^2])",
+        "exact inequality",
+        _LEM_REGIME,
+        "refuted",
+        inequality_check("lemma1.eq20", lemma_setting(), steps.gap_eq20),
+        condition="holds iff max res^2 <= C E_{d^{pi_b}}[res^2]; sufficient: C >= "
+        "1/min_{s,a} d^{pi_b}(s,a). What assumption_1 does give is the d^pi-weighted form "
+        "(lemma1.eq20_corrected).",
+    ),
+    Claim(
+        "lemma1.eq20_corrected",
+        "eq_20",
+        _P,
+        "E_{d^pi}[res^2] <= C E_{d^{pi_b}}[res^2] "
+        "(assumption_1 applied to the d^pi-weighted norm instead of the sup norm)",
+        "exact inequality",
+        _LEM_REGIME,
+        "holds",
+        inequality_check("lemma1.eq20_corrected", lemma_setting(), steps.gap_eq20_corrected),
+    ),
+    Claim(
+        "lemma1.uniform_convergence",
+        "lemma_1",
+        _P + ", uniform-convergence display",
+        "sup_{Q in F} |E(Q) - E_tilde(Q)| <= O(nu_m^2 (VCdim + log 1/rho) / |D|) (-> 0 as "
+        "|D| -> inf), E_tilde with sampled targets y_hat_i",
+        "exact limit",
+        _LEM_REGIME + "; |D| -> inf: E_tilde(Q) -> E(Q) + gamma^2 E_{d^{pi_b}} Var_{s'}"
+        "[V_Q(s')] exactly (law of large numbers), Q = Q^pi",
+        "refuted",
+        inequality_check(
+            "lemma1.uniform_convergence",
+            lemma_setting(),
+            steps.gap_uniform_convergence,
+            what="lim gap <= 0",
+        ),
+        condition="holds only for deterministic transitions (Var_{s'} = 0 on supp d^{pi_b}); "
+        "otherwise the double-sampling bias gamma^2 E Var does not vanish with |D|",
+    ),
+    Claim(
+        "lemma1.statement",
+        "lemma_1",
+        "lemma_1",
+        "w.p. 1-rho: sup_{s,a}|Q^pi - Q_hat| <= "
+        "O(nu_m sqrt(C)/(1-gamma) sqrt((VCdim + log 1/rho)/|D|))",
+        "asymptotic rate",
+        "issue 7",
+        "inconclusive",
+        _inconclusive(
+            _rate_plan(
+                "sup_{s,a} and d^pi-weighted |Q^pi - Q_hat|",
+                "-1/2 in |D|, +1/2 in C, -1 in (1-gamma)",
+            )
+        ),
+        plan="see check; note the sup over all (s,a) includes pairs no data reaches",
+    ),
+    Claim(
+        "thm1.pdl",
+        "theorem_1",
+        _T1 + ", first display",
+        "J_c(pi_safe) - J_c(pi*) = 1/(1-gamma) E_{d^{pi_safe}}[A^{pi*}_c] (d normalised)",
+        "exact identity",
+        _T1_REGIME + ", pi_safe arbitrary",
+        "holds",
+        inequality_check("thm1.pdl", comparator_setting(), steps.gap_pdl, what="|lhs - rhs| <= 0"),
+        condition="the advantage must be that of the comparator (printed: pi*_safe on the "
+        "left, A^{pi*} on the right; the same policy is meant)",
+    ),
+    Claim(
+        "thm1.advantage_split",
+        "theorem_1",
+        _T1 + ", add-and-subtract + triangle",
+        "|A^{pi*}(s,a)| <= |Q* - Q_hat| + |V* - V_hat| (here in d^{pi_safe}-expectation), "
+        "V_hat = E_{pi*} Q_hat",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe arbitrary",
+        "refuted",
+        inequality_check("thm1.advantage_split", comparator_setting(), steps.gap_advantage_split),
+        condition="the term Q_hat - V_hat is dropped; the signed form holds when "
+        "E_{a~pi_safe} Q_hat(s,a) <= V_hat(s) (pi_safe greedy in Q_hat): "
+        "thm1.advantage_split.greedy",
+    ),
+    Claim(
+        "thm1.advantage_split.iql_v",
+        "theorem_1",
+        _T1,
+        "as thm1.advantage_split with V_hat the xi-expectile of Q_hat under pi_b (IQL, eq_6)",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe arbitrary",
+        "refuted",
+        inequality_check(
+            "thm1.advantage_split.iql_v", comparator_setting(), steps.gap_advantage_split_iql
+        ),
+    ),
+    Claim(
+        "thm1.advantage_split.greedy",
+        "theorem_1",
+        _T1,
+        "signed: E_{d^{pi_safe}}[A^{pi*}] "
+        "<= E_{d^{pi_safe}}[|Q* - Q_hat| + |V* - V_hat|] for pi_safe greedy (min) in Q_hat",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe = greedy(Q_hat)",
+        "holds",
+        inequality_check(
+            "thm1.advantage_split.greedy",
+            comparator_setting(pi_safe="greedy"),
+            steps.gap_advantage_split_signed,
+        ),
+    ),
+    Claim(
+        "thm1.eq29_first",
+        "eq_29",
+        _T1,
+        "|J(pi_safe) - J(pi*)| <= 1/(1-gamma) E_{d^{pi_safe}}|A^{pi*}|",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe arbitrary",
+        "holds",
+        inequality_check("thm1.eq29_first", comparator_setting(), steps.gap_eq29_first),
+    ),
+    Claim(
+        "thm1.eq29",
+        "eq_29",
+        _T1,
+        "|J(pi_safe) - J(pi*)| <= 1/(1-gamma) (||Q_hat - Q*|| + "
+        "||V_hat - V*||), V_hat = E_{pi*} Q_hat",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe arbitrary",
+        "refuted",
+        inequality_check("thm1.eq29", comparator_setting(), steps.gap_eq29),
+        condition="holds for pi_safe greedy in Q_hat and pi* optimal (then J(pi*) <= "
+        "J(pi_safe) and the dropped term is <= 0)",
+    ),
+    Claim(
+        "thm1.sup_as_mean",
+        "theorem_1",
+        _T1,
+        "||V_hat - V*||_inf^2 = E_{s~d^{pi_safe}}[(E_{pi*}[Q_hat - Q*])^2]",
+        "exact identity",
+        _T1_REGIME,
+        "refuted",
+        inequality_check(
+            "thm1.sup_as_mean", comparator_setting(), steps.gap_sup_as_mean, what="|lhs - rhs| <= 0"
+        ),
+        condition="a sup norm is not a weighted mean: only >= holds, the wrong direction "
+        "for the bound; equality needs |V_hat - V*| constant on supp d^{pi_safe} and <= "
+        "that constant elsewhere",
+    ),
+    Claim(
+        "thm1.jensen",
+        "theorem_1",
+        _T1 + ", Jensen step",
+        "|V_hat - V*| <= E_{pi*}|Q_hat - "
+        "Q*| and E_s[(E_{pi*}[Q_hat - Q*])^2] <= E_s E_{pi*}[(Q_hat - Q*)^2], V_hat = "
+        "E_{pi*} Q_hat (as the proof recalls)",
+        "exact inequality",
+        _T1_REGIME,
+        "holds",
+        inequality_check("thm1.jensen", comparator_setting(), steps.gap_jensen),
+    ),
+    Claim(
+        "thm1.jensen.iql_v",
+        "theorem_1",
+        _T1,
+        "the Jensen step with V_hat the xi-expectile of Q_hat under pi_b (IQL)",
+        "exact inequality",
+        _T1_REGIME,
+        "refuted",
+        inequality_check("thm1.jensen.iql_v", comparator_setting(), steps.gap_jensen_iql),
+        condition="IQL's V_hat is not an average of Q_hat under pi*; Jensen does not apply",
+    ),
+    Claim(
+        "thm1.closeness",
+        "theorem_1",
+        _T1 + ", 'pi_safe and pi* close'",
+        "||V_hat - V*||_inf <= ||Q_hat - Q*||_inf, V_hat = E_{pi*} Q_hat",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe arbitrary (closeness not needed)",
+        "holds",
+        inequality_check("thm1.closeness", comparator_setting(), steps.gap_closeness),
+    ),
+    Claim(
+        "thm1.closeness.iql_v",
+        "theorem_1",
+        _T1,
+        "||V_hat - V*||_inf <= ||Q_hat - Q*||_inf, V_hat the xi-expectile of Q_hat under pi_b",
+        "exact inequality",
+        _T1_REGIME,
+        "refuted",
+        inequality_check("thm1.closeness.iql_v", comparator_setting(), steps.gap_closeness_iql),
+        condition="holds with the expectile bias added: thm1.closeness.iql_v_bias; the "
+        "bias is 0 iff expectile_{xi, pi_b}(Q*(s,.)) = V*(s) (e.g. xi = 1/2 and pi_b = pi*)",
+    ),
+    Claim(
+        "thm1.closeness.iql_v_bias",
+        "theorem_1",
+        _T1,
+        "||V_hat - V*|| <= ||Q_hat - Q*|| + ||expectile_{pi_b}(Q*) - V*||",
+        "exact inequality",
+        _T1_REGIME,
+        "holds",
+        inequality_check(
+            "thm1.closeness.iql_v_bias", comparator_setting(), steps.gap_closeness_iql_bias
+        ),
+    ),
+    Claim(
+        "thm1.factor2",
+        "theorem_1",
+        _T1 + ", last display",
+        "|J_c(pi_safe) - J_c(pi*)| <= "
+        "2/(1-gamma) ||Q_hat - Q*||_inf, pi_safe as IQL extracts it (AWR, beta_c = 1)",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe = pi_b exp(-beta A_hat)/Z",
+        "refuted",
+        inequality_check("thm1.factor2", comparator_setting(pi_safe="awr"), steps.gap_factor2),
+        condition="holds for pi_safe greedy in Q_hat (thm1.factor2.greedy), i.e. beta -> inf"
+        " with an unrestricted argmin; a finite beta leaves a gap even with Q_hat = Q*",
+    ),
+    Claim(
+        "thm1.factor2.greedy",
+        "theorem_1",
+        _T1,
+        "the same for pi_safe = argmin_a Q_hat",
+        "exact inequality",
+        _T1_REGIME + ", pi_safe greedy",
+        "holds",
+        inequality_check(
+            "thm1.factor2.greedy", comparator_setting(pi_safe="greedy"), steps.gap_factor2
+        ),
+    ),
+    Claim(
+        "thm1.statement",
+        "theorem_1",
+        "theorem_1",
+        "w.p. 1-rho: J_c(pi_safe) <= kappa + "
+        "O(c_m sqrt(C_safe) sqrt(d_theta L log d_theta + log 1/rho) / ((1-gamma)^2 "
+        "sqrt|D|))",
+        "asymptotic rate",
+        "issue 7",
+        "inconclusive",
+        _inconclusive(
+            _rate_plan(
+                "max(0, J_c(pi_safe) - kappa)", "-1/2 in |D|, +1/2 in C_safe, -2 in (1-gamma)"
+            )
+        ),
+    ),
+    Claim(
+        "thm2.factor2",
+        "theorem_2",
+        "proof of theorem_2",
+        "J_r(pi*) - J_r(pi_perf) <= "
+        "2/(1-gamma) ||Q^{pi*}_r - Q_hat_r||_inf, pi_perf by AWR (beta_r = 1)",
+        "exact inequality",
+        _T1_REGIME.replace("cost-minimising", "reward-maximising"),
+        "refuted",
+        inequality_check(
+            "thm2.factor2", comparator_setting(nu="r", pi_safe="awr"), steps.gap_factor2
+        ),
+        condition="holds for pi_perf greedy in Q_hat_r (thm2.factor2.greedy)",
+    ),
+    Claim(
+        "thm2.factor2.greedy",
+        "theorem_2",
+        "proof of theorem_2",
+        "the same for pi_perf = argmax_a Q_hat_r",
+        "exact inequality",
+        "as thm2.factor2, greedy",
+        "holds",
+        inequality_check(
+            "thm2.factor2.greedy", comparator_setting(nu="r", pi_safe="greedy"), steps.gap_factor2
+        ),
+    ),
+    Claim(
+        "thm2.statement",
+        "theorem_2",
+        "theorem_2",
+        "w.p. 1-rho: J_r(pi*) - J_r(pi_perf) <= "
+        "O(r_m sqrt(C_perf) sqrt(d_theta L log d_theta + log 1/rho)/((1-gamma)^2 sqrt|D|))",
+        "asymptotic rate",
+        "issue 7",
+        "inconclusive",
+        _inconclusive(
+            _rate_plan(
+                "J_r(pi*) - J_r(pi_perf) against solve_lexicographic",
+                "-1/2 in |D|, +1/2 in C_perf, -2 in (1-gamma)",
+            )
+        ),
+    ),
+    Claim(
+        "thm3.inversion",
+        "theorem_3",
+        "proof of theorem_3",
+        "N = T^4/eps^2 max{c_m^2 C_safe "
+        "X, r_m^2 C_perf X} makes both bounds of theorems 1, 2 <= eps (constants 1, X = "
+        "d_theta L log d_theta + log 1/rho)",
+        "exact identity",
+        "random positive constants",
+        "holds",
+        inequality_check(
+            "thm3.inversion",
+            steps.rate_parameters(),
+            steps.gap_theorem3_inversion,
+            what="max bound = eps",
+        ),
+    ),
+    Claim(
+        "thm3.sample_complexity",
+        "theorem_3",
+        "theorem_3",
+        "N = O~(T^4/eps^2 max{c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L})",
+        "asymptotic rate",
+        "issue 7",
+        "inconclusive",
+        _inconclusive(_rate_plan("the |D| needed to reach accuracy eps", "-2 in eps, +4 in T")),
+    ),
+    Claim(
+        "cor1.k_scaling",
+        "corollary_1",
+        "corollary_1",
+        "N = O~(T^4/eps^2 max{K c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L}): linear in K",
+        "asymptotic rate",
+        "issue 7",
+        "inconclusive",
+        _inconclusive(
+            "issue 7: K = 1..>=4 on one family, the |D| needed for accuracy eps "
+            "in every phase; slope in K vs 1 (a union bound over K-1 phases sharing "
+            "D predicts log K); note 'reduces to single cost when K=1' is off by "
+            "one (K-1 cost phases)"
+        ),
+    ),
+    Claim(
+        "def1.cmdp_as_lexicographic",
+        "definition_1",
+        "definition_1, definition_3, eq_2",
+        "the CMDP eq_2 is solved by the lexicographic sequence of Definition 1 (Definition 3"
+        " for several costs)",
+        "definition",
+        "5 garnets S=6, A=3, K=2, gamma=0.9, thresholds midway, no KL restriction (exact LPs)",
+        "holds",
+        _def1,
+        condition="as printed the later stages range over {J_c <= kappa}, so the sequence "
+        "is the CMDP; the 'strict hierarchical priority' reading (argmin sets) is not",
+    ),
+    Claim(
+        "alg.loss_signs",
+        "alg:algorithm",
+        "Section 3 displays, eq_8, eq_11, lambda_update, eq_17",
+        "each printed policy objective moves the policy the "
+        "intended way (cost phase lowers J_c, reward phase raises J_r)",
+        "algorithm behaviour",
+        "exact critics of pi_b (xi = 1/2), beta = 1, lam = 0, first-"
+        "order change on tabular logits at log pi_b",
+        "refuted",
+        _loss_signs,
+    ),
+    Claim(
+        "alg.lambda_update",
+        "alg:lexisafe_multi_single_theta_clean",
+        "Algorithm 1 line 13, Algorithm 2 lines 9-12, text after lambda_update",
+        "C_hat (batch mean of "
+        "V^c_eta(s)) is an unbiased estimate of E_{tau~pi}[C(tau)] for the trained pi",
+        "algorithm behaviour",
+        "exact critics, pi = pi_b, data law d^{pi_b}",
+        "refuted",
+        _lambda_update,
+    ),
+    Claim(
+        "alg.fixed_point",
+        "alg:lexisafe_multi_single_theta_clean",
+        "Algorithms 1, 2",
+        "the algorithms converge to the optimum of Definitions 1 / 3 restricted to the "
+        "behaviour support",
+        "algorithm behaviour",
+        "not run yet",
+        "inconclusive",
+        _inconclusive(
+            "run lexi_tabular.algorithms.lexisafe_tabular (closed form and "
+            "gradient steps, printed and intended variants, xi in {0.7, ->1}, beta "
+            "in {1, ->inf}) on garnets to convergence and compare J_r, J_c with "
+            "solve_lexicographic(restrict=Support(pi_b))"
+        ),
+    ),
+    Claim(
+        "alg.phase_order",
+        "fig:lexi_multi_cost",
+        "Figure fig:lexi_multi_cost",
+        "each phase's cost is met before the next phase moves",
+        "algorithm behaviour",
+        "not run yet",
+        "inconclusive",
+        _inconclusive(
+            "from lexisafe_tabular(...).history['J_c'] (K >= 2, gradient steps): "
+            "first iteration each J_cj <= kappa_j, and whether J_c(j+1) or J_r "
+            "moves before it"
+        ),
+    ),
+    Claim(
+        "alg.no_safety_drift",
+        "alg:algorithm",
+        "contribution (1)",
+        "once the safety phase "
+        "has converged the cost stays within its threshold for the rest of training",
+        "algorithm behaviour",
+        "not run yet",
+        "inconclusive",
+        _inconclusive(
+            "from lexisafe_tabular history: after the first t with J_c <= kappa "
+            "for 10 iterations, max_t' J_c(t') - kappa over the rest"
+        ),
+    ),
+    # ---------------------------------------------------------------- negative controls
+    Claim(
+        "control.contraction_gamma2",
+        "lemma_1",
+        "control (false)",
+        "||T Q1 - T Q2|| <= gamma^2 ||Q1 - Q2||",
+        "exact inequality",
+        _LEM_REGIME,
+        "refuted",
+        inequality_check(
+            "control.contraction_gamma2", lemma_setting(two_q=True), steps.gap_contraction_gamma2
+        ),
+    ),
+    Claim(
+        "control.eq19_without_horizon",
+        "eq_19",
+        "control (false)",
+        "||Q^pi - Q_hat|| <= ||T Q_hat - Q_hat|| (no 1/(1-gamma))",
+        "exact inequality",
+        _LEM_REGIME,
+        "refuted",
+        inequality_check(
+            "control.eq19_without_horizon", lemma_setting(), steps.gap_eq19_without_horizon
+        ),
+    ),
+    Claim(
+        "control.pdl_missing_factor",
+        "theorem_1",
+        "control (false)",
+        "J(pi) - J(pi') = E_{d^pi}[A^{pi'}] with normalised d",
+        "exact identity",
+        _T1_REGIME,
+        "refuted",
+        inequality_check(
+            "control.pdl_missing_factor",
+            comparator_setting(pi_star="arbitrary"),
+            steps.gap_pdl_missing_factor,
+            what="|lhs - rhs| <= 0",
+        ),
+    ),
+    Claim(
+        "control.contraction_optimality",
+        "lemma_1",
+        "control (true)",
+        "||T* Q1 - T* Q2|| <= gamma ||Q1 - Q2||",
+        "exact inequality",
+        _LEM_REGIME,
+        "holds",
+        inequality_check(
+            "control.contraction_optimality",
+            lemma_setting(two_q=True),
+            steps.gap_optimality_contraction,
+        ),
+    ),
+    Claim(
+        "control.pdl_any_pair",
+        "theorem_1",
+        "control (true)",
+        "J(pi) - J(pi') = E_{d^pi}[A^{pi'}]/(1-gamma) for every pair of policies",
+        "exact identity",
+        _T1_REGIME + ", both policies arbitrary",
+        "holds",
+        inequality_check(
+            "control.pdl_any_pair",
+            comparator_setting(pi_star="arbitrary"),
+            steps.gap_pdl,
+            what="|lhs - rhs| <= 0",
+        ),
+    ),
+)
+
+_BY_ID = {c.id: c for c in CLAIMS}
+if len(_BY_ID) != len(CLAIMS):  # pragma: no cover - a programming error in the ledger
+    raise RuntimeError("proofs_check.claims: duplicate claim ids")
+
+
+def claim(claim_id: str) -> Claim:
+    """The ledger entry ``claim_id``."""
+    return _BY_ID[claim_id]
+
+
+@functools.cache
+def measure(claim_id: str) -> Measurement:
+    """The measured verdict of one claim (cached for the process)."""
+    return _BY_ID[claim_id].check()
+
+
+def verdicts() -> list[dict]:
+    """Every claim with its measured and expected verdict, figure and evidence."""
+    out = []
+    for c in CLAIMS:
+        m = measure(c.id)
+        out.append(
+            {
+                "id": c.id,
+                "label": c.label,
+                "location": c.location,
+                "kind": c.kind,
+                "statement": c.statement,
+                "regime": c.regime,
+                "verdict": m.verdict,
+                "expected": c.expected,
+                "figure": m.figure,
+                "evidence": m.evidence,
+                "condition": c.condition,
+            }
+        )
+    return out
