@@ -1,0 +1,41 @@
+"""proofs_check.rates: the rate claims of the LexiSafe paper measured against exact ground
+truth (issue 7).
+
+``measure_<claim>(profile="ci" | "thorough") -> dict`` with ``id``, ``verdict`` (limit
+regime, the quantity as stated), ``paper_regime_verdict`` (estimation error of the paper's
+algorithm), ``paper_regime_bias``, ``figure``, ``evidence`` (JSON), ``plot`` (PNG), ``csv``,
+``regime``, ``components`` (every fit). The statistical procedure is in ``fitting``; the
+sweeps and what each quantity is, in ``sweeps``; how verdicts combine, in ``measures``.
+"""
+
+from .fitting import Fit, decide, fit_exponent, n_for_eps, width_limit
+from .measures import (
+    EXPECTED,
+    MEASURES,
+    measure_control_true,
+    measure_control_wrong,
+    measure_cor1,
+    measure_lemma1,
+    measure_thm1,
+    measure_thm2,
+    measure_thm3,
+)
+from .sweeps import PROFILES
+
+__all__ = [
+    "EXPECTED",
+    "MEASURES",
+    "PROFILES",
+    "Fit",
+    "decide",
+    "fit_exponent",
+    "n_for_eps",
+    "width_limit",
+    "measure_lemma1",
+    "measure_thm1",
+    "measure_thm2",
+    "measure_thm3",
+    "measure_cor1",
+    "measure_control_true",
+    "measure_control_wrong",
+]

@@ -1,0 +1,513 @@
+"""The measured verdicts of the rate claims: one ``measure_<claim>`` per ledger id (issue 7).
+
+Every function returns a dict with ``id``, ``verdict``, ``figure``, ``evidence`` (the JSON
+file with all data), ``plot``, ``csv``, ``regime``, ``paper_regime_verdict``,
+``components`` (every fit, with its regime and quantity) and ``seconds``.
+
+**How the headline verdict is combined (fixed before running).** The headline ``verdict``
+is about the *limit regime* the analysis assumes (exact FQE of the policy for lemma_1, the
+exact lexicographic optimum of the empirical model for the theorems), where the
+infinite-data bias is zero, so the measured quantity is pure estimation error: it is the
+worst (``inconsistent`` > ``inconclusive`` > ``consistent``) of the headline components
+(the quantity *as stated*, every family, every knob). ``paper_regime_verdict`` is the
+worst of the paper-regime components on the *estimation error* (the paper's algorithm,
+``xi = 0.7``, ``beta = 1``, on the empirical model vs on the true model); the paper
+regime's infinite-data *bias* (the same algorithm on the true model vs the exact optimum)
+is reported as numbers (``paper_regime_bias``), and the paper regime's total quantity
+(bias + estimation) is fitted as a supplementary component, never in either verdict.
+
+Knob fits (``C``, ``T``) are at a fixed ``|D|``: the largest ``|D|`` on the grid at which
+the quantity's seed-mean is positive at every knob value (the most asymptotic ``|D|``
+where an exponent can be measured; none: ``inconclusive``). ``|D|`` fits are at the
+reference knob value (``C_ref`` or the ``T`` nearest ``T_ref``). Sample-complexity fits:
+``eps`` grid of 6 values, geometric between 1.5x the error at the largest ``|D|`` and the
+running maximum at the smallest ``|D|`` / 1.5; for the ``T`` and ``K`` exponents one
+common ``eps``, the geometric mean of the range reachable at every knob value (empty:
+``inconclusive``).
+
+Bounds with constant 1 (tightness): the tabular class has ``VCdim``/``d_theta L log
+d_theta`` replaced by ``S A`` (its pseudo-dimension) and ``log(1/rho)`` dropped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .fitting import (
+    RESULTS_DIR,
+    Fit,
+    fit_exponent,
+    fit_statistic,
+    n_for_eps,
+    plot_fits,
+    worst_verdict,
+    write_json,
+    write_rows,
+)
+from .sweeps import PROFILES, Sweep, k_sweep, profile_name, sweep
+
+__all__ = [
+    "measure_lemma1",
+    "measure_thm1",
+    "measure_thm2",
+    "measure_thm3",
+    "measure_cor1",
+    "measure_control_true",
+    "measure_control_wrong",
+    "MEASURES",
+    "EXPECTED",
+]
+
+CLAIMED = {"D": -0.5, "C": 0.5, "eps": 2.0, "T_sc": 4.0, "K": 1.0}
+LIMIT = "limit: exact FQE / exact (lexicographic) optimum on the empirical model"
+PAPER = "paper: xi=0.7, beta=1, exact tabular IQL/LexiSafe on the empirical model"
+
+
+def _ref_index(sw: Sweep, prof: dict[str, Any]) -> int:
+    return sw.index(prof["C_ref"] if sw.settings[0].knob == "C" else prof["T_ref"])
+
+
+def _bound(sw: Sweep, i: int, N: np.ndarray, horizon_power: float, C_key: str) -> np.ndarray:
+    st = sw.settings[i]
+    m = st.model
+    C = st.C if C_key == "C" else st.C_safe
+    nu = max(m.r_max, m.c_max)
+    return nu * np.sqrt(C) * (1 / (1 - m.gamma)) ** horizon_power * np.sqrt(m.S * m.A / N)
+
+
+def _tight(f: Fit) -> None:
+    if f.bound:
+        r = np.asarray(f.mean) / np.asarray(f.bound)
+        r = r[np.isfinite(r) & (r > 0)]
+        if r.size:
+            f.extra["measured_over_bound"] = [float(r.min()), float(r.max())]
+
+
+def _fit_D(sw, prof, q, regime, hp, C_key="C") -> Fit:
+    i = _ref_index(sw, prof)
+    Y = sw.array(q)[:, i, :]
+    st = sw.settings[i]
+    f = fit_exponent(
+        sw.N,
+        Y,
+        CLAIMED["D"],
+        name=f"{sw.name} {q} vs |D| ({st.knob}={st.value:g})",
+        knob="|D|",
+        bound=_bound(sw, i, sw.N.astype(float), hp, C_key),
+        extra=dict(regime=regime, quantity=q, sweep=sw.name, fixed={st.knob: st.value}),
+    )
+    _tight(f)
+    return f
+
+
+def _fit_knob(sw, q, regime, claimed, hp, C_key="C") -> Fit:
+    A = sw.array(q).mean(axis=0)  # (values, N)
+    pos = np.flatnonzero((A > 0).all(axis=0))
+    knob = sw.settings[0].knob
+    if knob == "C":
+        x = np.array([s.C if C_key == "C" else s.C_safe for s in sw.settings])
+    else:
+        x = np.array([1.0 / (1.0 - s.model.gamma) for s in sw.settings])
+    name = f"{sw.name} {q} vs {knob}"
+    if pos.size == 0:
+        return Fit(
+            name,
+            knob,
+            claimed,
+            float("nan"),
+            (float("nan"),) * 2,
+            "inconclusive",
+            "no |D| on the grid with a positive mean at every knob value",
+            x.tolist(),
+            [],
+            [],
+            extra=dict(regime=regime, quantity=q, sweep=sw.name),
+        )
+    k = int(pos[-1])
+    n = sw.N[k]
+    order = np.argsort(x)
+    Y = sw.array(q)[:, order, k]
+    bound = np.array([_bound(sw, int(i), np.array([float(n)]), hp, C_key)[0] for i in order])
+    f = fit_exponent(
+        x[order],
+        Y,
+        claimed,
+        name=f"{name} (|D|={n})",
+        knob=knob,
+        bound=bound,
+        extra=dict(regime=regime, quantity=q, sweep=sw.name, fixed={"|D|": int(n)}),
+    )
+    _tight(f)
+    return f
+
+
+def _eps_grid(curves: np.ndarray) -> np.ndarray | None:
+    """curves (..., N) seed-mean errors; the common reachable eps range (module doc)."""
+    c = curves.reshape(-1, curves.shape[-1])
+    run_max = np.maximum.accumulate(c[:, ::-1], axis=1)[:, ::-1]
+    hi = float(run_max[:, 0].min()) / 1.5
+    lo = 1.5 * float(np.max([max(r[-1], 1e-12 * r[0]) for r in c]))
+    return None if lo >= hi else np.geomspace(hi, lo, 6)
+
+
+def _fit_eps(sw, q: Callable[[Sweep], np.ndarray], qname, regime, i=None, prof=None) -> Fit:
+    i = _ref_index(sw, prof) if i is None else i
+    Y = q(sw)[:, i, :]  # (seeds, N)
+    eps = _eps_grid(Y.mean(axis=0)[None])
+    name = f"{sw.name} N(eps) of {qname} vs 1/eps ({sw.settings[i].knob}={sw.settings[i].value:g})"
+    if eps is None:
+        return Fit(
+            name,
+            "1/eps",
+            2.0,
+            float("nan"),
+            (float("nan"),) * 2,
+            "inconclusive",
+            "empty eps range",
+            [],
+            [],
+            [],
+            extra=dict(regime=regime, quantity=qname),
+        )
+    x = 1.0 / eps
+
+    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = Yb.mean(axis=0)
+        Ns = np.array([n_for_eps(sw.N, m, e) for e in eps])
+        ok = np.isfinite(Ns) & (Ns > sw.N[0])
+        return x[ok], Ns[ok]
+
+    f = fit_statistic(
+        x,
+        Y,
+        stat,
+        CLAIMED["eps"],
+        name=name,
+        knob="1/eps",
+        extra=dict(regime=regime, quantity=qname, sweep=sw.name, eps=eps.tolist()),
+    )
+    return f
+
+
+def _fit_knob_sc(sw, q, qname, regime, claimed, knob_x) -> Fit:
+    Y = q(sw)  # (seeds, values, N)
+    eps = _eps_grid(Y.mean(axis=0))
+    name = f"{sw.name} N(eps) of {qname} vs {sw.settings[0].knob}"
+    if eps is None:
+        return Fit(
+            name,
+            sw.settings[0].knob,
+            claimed,
+            float("nan"),
+            (float("nan"),) * 2,
+            "inconclusive",
+            "no eps reachable at every knob value on the |D| grid",
+            list(knob_x),
+            [],
+            [],
+            extra=dict(regime=regime, quantity=qname),
+        )
+    e = float(np.sqrt(eps[0] * eps[-1]))
+    x = np.asarray(knob_x, dtype=float)
+
+    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = Yb.mean(axis=0)
+        Ns = np.array([n_for_eps(sw.N, m[j], e) for j in range(m.shape[0])])
+        ok = np.isfinite(Ns)
+        return x[ok], Ns[ok]
+
+    return fit_statistic(
+        x,
+        Y,
+        stat,
+        claimed,
+        name=f"{name} (eps={e:.3g})",
+        knob=sw.settings[0].knob,
+        extra=dict(regime=regime, quantity=qname, sweep=sw.name, eps=e),
+    )
+
+
+# ----------------------------------------------------------------------------- assembling
+def _finish(cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps) -> dict:
+    head = worst_verdict([f.verdict for f in comps_head])
+    paper = worst_verdict([f.verdict for f in comps_paper])
+    out_dir = RESULTS_DIR / profile
+    stem = cid.replace(".", "_")
+    all_f = comps_head + comps_paper + comps_extra
+    plot = plot_fits(
+        out_dir / f"{stem}.png",
+        all_f,
+        f"{cid} ({profile}): headline {head}, paper-regime estimation {paper}",
+    )
+    rows = [r for sw in sweeps for r in sw.rows]
+    csv = write_rows(out_dir / f"{stem}_runs.csv", rows)
+    bad = [f for f in comps_head if f.verdict != "consistent"]
+    figure = "; ".join(f.figure() for f in (bad or comps_head)[:3])
+    res = dict(
+        id=cid,
+        verdict=head,
+        regime=LIMIT,
+        paper_regime_verdict=paper,
+        paper_regime=PAPER,
+        paper_regime_bias=bias,
+        figure=figure,
+        components=[dict(role="headline", **f.as_dict()) for f in comps_head]
+        + [dict(role="paper_estimation", **f.as_dict()) for f in comps_paper]
+        + [dict(role="supplementary", **f.as_dict()) for f in comps_extra],
+        profile=profile,
+        seconds=time.perf_counter() - t0,
+    )
+    ev = write_json(out_dir / f"{stem}.json", res)
+    res.update(evidence=_rel(ev), plot=_rel(plot), csv=_rel(csv))
+    write_json(ev, res)
+    return res
+
+
+def _rel(p) -> str:
+    from ..checks.common import rel_path
+
+    return rel_path(p)
+
+
+def _biases(sws: list[Sweep], key: str) -> dict[str, list[float]]:
+    return {sw.name: [float(s.truth[key]) for s in sw.settings] for sw in sws}
+
+
+def measure_lemma1(profile: str | None = None) -> dict:
+    """``lemma1.statement``: ``sup_{s,a}|Q^pi - Q_hat| = O(sqrt(C) T |D|^-1/2)``."""
+    p = profile_name(profile)
+    prof, t0 = PROFILES[p], time.perf_counter()
+    gC, aC, gT, aT, cT, gP = (
+        sweep(n, p)
+        for n in (
+            "garnet_reward_C",
+            "two_arm_C",
+            "garnet_reward_T",
+            "two_arm_T",
+            "chain_T",
+            "garnet_partial_C",
+        )
+    )
+    head, paper, extra = [], [], []
+    # Partial coverage: some pairs never in the data (Assumption 1 still holds for pi).
+    head.append(_fit_D(gP, prof, "L_fqe_sup_all", LIMIT, 1.0))
+    extra += [_fit_D(gP, prof, q, LIMIT, 1.0) for q in ("L_fqe_sup_supp", "L_fqe_w")]
+    for q, lst, reg in (
+        ("L_fqe_sup_all", head, LIMIT),
+        ("L_fqe_w", extra, LIMIT),
+        ("L_fqe_sup_supp", extra, LIMIT),
+        ("L_iql_est_sup_all", paper, PAPER),
+        ("L_iql_est_w", paper, PAPER),
+    ):
+        lst += [_fit_D(sw, prof, q, reg, 1.0) for sw in (gC, aC, cT)]
+        lst += [_fit_knob(sw, q, reg, CLAIMED["C"], 1.0) for sw in (gC, aC)]
+        lst += [_fit_knob(sw, q, reg, 1.0, 1.0) for sw in (gT, aT, cT)]
+    bias = {
+        "sup": _biases([gC, aC, gT, aT, cT], "L_iql_bias_sup"),
+        "d_pi_weighted": _biases([gC, aC, gT, aT, cT], "L_iql_bias_w"),
+    }
+    return _finish("lemma1.statement", p, head, paper, extra, bias, t0, [gC, aC, gT, aT, cT, gP])
+
+
+def _theorem(cid: str, q: str, profile: str | None, C_key: str, sweeps: tuple[str, ...]) -> dict:
+    p = profile_name(profile)
+    prof, t0 = PROFILES[p], time.perf_counter()
+    DC, DA, DT, TA, TC = (sweep(n, p) for n in sweeps)
+    head, paper, extra = [], [], []
+    for qq, lst, reg in (
+        (f"{q}_lim", head, LIMIT),
+        (f"{q}_paper_est", paper, PAPER),
+        (f"{q}_paper", extra, PAPER + " (total: bias + estimation)"),
+    ):
+        lst += [_fit_D(sw, prof, qq, reg, 2.0, C_key) for sw in (DC, DA, TC)]
+        lst += [_fit_knob(DC, qq, reg, CLAIMED["C"], 2.0, C_key)]
+        if C_key == "C":
+            lst += [_fit_knob(DA, qq, reg, CLAIMED["C"], 2.0, C_key)]
+        lst += [_fit_knob(sw, qq, reg, 2.0, 2.0, C_key) for sw in (DT, TA, TC)]
+    bias = _biases([DC, DA, DT, TA, TC], f"{q}_paper_bias")
+    return _finish(cid, p, head, paper, extra, bias, t0, [DC, DA, DT, TA, TC])
+
+
+def measure_thm1(profile: str | None = None) -> dict:
+    """``thm1.statement``: ``J_c(pi_safe) - kappa <= O(sqrt(C_safe) T^2 |D|^-1/2)``."""
+    return _theorem(
+        "thm1.statement",
+        "T1",
+        profile,
+        "C_safe",
+        ("garnet_cost_C", "two_arm_C", "garnet_reward_T", "two_arm_T", "chain_T"),
+    )
+
+
+def measure_thm2(profile: str | None = None) -> dict:
+    """``thm2.statement``: ``J_r(pi*) - J_r(pi_perf) <= O(sqrt(C_perf) T^2 |D|^-1/2)``."""
+    return _theorem(
+        "thm2.statement",
+        "T2",
+        profile,
+        "C",
+        ("garnet_reward_C", "two_arm_C", "garnet_reward_T", "two_arm_T", "chain_T"),
+    )
+
+
+def _max_of(a: str, b: str) -> Callable[[Sweep], np.ndarray]:
+    return lambda sw: np.maximum(sw.array(a), sw.array(b))
+
+
+def measure_thm3(profile: str | None = None) -> dict:
+    """``thm3.sample_complexity``: ``N(eps) = O~(T^4 / eps^2 ...)``: exponents 2 in 1/eps
+    and 4 in T of the ``|D|`` needed for both the violation and the suboptimality <= eps."""
+    p = profile_name(profile)
+    prof, t0 = PROFILES[p], time.perf_counter()
+    names = (
+        "garnet_reward_C",
+        "garnet_cost_C",
+        "two_arm_C",
+        "garnet_reward_T",
+        "two_arm_T",
+        "chain_T",
+    )
+    gC, gc, aC, gT, aT, cT = (sweep(n, p) for n in names)
+    head, paper = [], []
+    for a, b, lst, reg in (
+        ("T1_lim", "T2_lim", head, LIMIT),
+        ("T1_paper_est", "T2_paper_est", paper, PAPER),
+    ):
+        q, qn = _max_of(a, b), f"max({a},{b})"
+        lst += [_fit_eps(sw, q, qn, reg, prof=prof) for sw in (gC, gc, aC, cT)]
+        lst += [
+            _fit_knob_sc(
+                sw, q, qn, reg, CLAIMED["T_sc"], [1 / (1 - s.model.gamma) for s in sw.settings]
+            )
+            for sw in (gT, aT, cT)
+        ]
+    bias = {
+        "T1": _biases([gC, gc, aC, gT, aT, cT], "T1_paper_bias"),
+        "T2": _biases([gC, gc, aC, gT, aT, cT], "T2_paper_bias"),
+    }
+    return _finish("thm3.sample_complexity", p, head, paper, [], bias, t0, [gC, gc, aC, gT, aT, cT])
+
+
+def measure_cor1(profile: str | None = None) -> dict:
+    """``cor1.k_scaling``: the ``|D|`` needed for accuracy eps grows at most linearly in K."""
+    p = profile_name(profile)
+    t0 = time.perf_counter()
+    ks = k_sweep(p)
+    Ks = [s.value for s in ks.settings]
+    head, paper, extra = [], [], []
+    for qn, lst, reg in (("M_lim", head, LIMIT), ("M_paper_est", paper, PAPER)):
+        q = (lambda name: lambda sw: sw.array(name))(qn)
+        lst.append(_fit_knob_sc(ks, q, qn, reg, CLAIMED["K"], Ks))
+        extra.append(_fit_eps(ks, q, qn, reg, i=len(Ks) - 1))
+    bias = {"M_paper_bias": [float(s.truth["M_paper_bias"]) for s in ks.settings]}
+    return _finish("cor1.k_scaling", p, head, paper, extra, bias, t0, [ks])
+
+
+# ----------------------------------------------------------------------------- controls
+def _synthetic(profile: str, bias: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Nested sample means of N(0, 1) draws: ``|mean_N| ~ |Z| N^-1/2`` exactly in law."""
+    prof = PROFILES[profile]
+    N = np.asarray(prof["N"])
+    Y = np.empty((prof["seeds"], N.size))
+    for s in range(prof["seeds"]):
+        z = np.random.default_rng(np.random.SeedSequence([99, s])).standard_normal(int(N[-1]))
+        Y[s] = bias + np.abs(np.cumsum(z)[N - 1] / N)
+    return N, Y
+
+
+def _control(cid: str, profile: str | None, claimed: float, expect_name: str) -> dict:
+    p = profile_name(profile)
+    t0 = time.perf_counter()
+    N, Y = _synthetic(p)
+    fits = [
+        fit_exponent(
+            N,
+            Y,
+            claimed,
+            name=f"synthetic |Z|/sqrt(N) vs |D|, claimed {claimed:g}",
+            knob="|D|",
+            extra=dict(regime="synthetic", quantity=expect_name),
+        )
+    ]
+    if claimed == -0.5:
+
+        class _S:  # a minimal Sweep stand-in for the N(eps) fit
+            name, settings = "synthetic", [type("V", (), {"knob": "-", "value": 0})()]
+
+        _S.N = N
+        fits.append(_fit_eps(_S, lambda sw: Y[:, None, :], "|Z|/sqrt(N)", "synthetic", i=0))
+    else:
+        Nb, Yb = _synthetic(p, bias=0.02)
+        fits.append(
+            fit_exponent(
+                Nb,
+                Yb,
+                -0.5,
+                name="synthetic 0.02 + |Z|/sqrt(N) (biased), claimed -0.5",
+                knob="|D|",
+                extra=dict(regime="synthetic", quantity="biased"),
+            )
+        )
+    res = dict(
+        id=cid,
+        verdict=fits[0].verdict if claimed == -0.5 else worst_verdict([f.verdict for f in fits]),
+        regime="synthetic",
+        components=[f.as_dict() for f in fits],
+        figure="; ".join(f.figure() for f in fits),
+        profile=p,
+    )
+    out = RESULTS_DIR / p / cid.replace(".", "_")
+    plot = plot_fits(out.with_suffix(".png"), fits, f"{cid} ({p})")
+    write_rows(
+        out.parent / (out.name + "_data.csv"),
+        [
+            dict(seed=s, N=int(n), error=float(Y[s, k]))
+            for s in range(Y.shape[0])
+            for k, n in enumerate(N)
+        ],
+    )
+    if claimed == -0.5:
+        res["verdict"] = worst_verdict([f.verdict for f in fits])
+    res["seconds"] = time.perf_counter() - t0
+    ev = write_json(out.with_suffix(".json"), res)
+    res.update(evidence=_rel(ev), plot=_rel(plot))
+    return res
+
+
+def measure_control_true(profile: str | None = None) -> dict:
+    """``control.rate_true_exponent``: an error exactly ``|Z| |D|^-1/2`` in law must come out
+    ``consistent`` with -1/2 (and its N(eps) exponent with 2)."""
+    return _control("control.rate_true_exponent", profile, -0.5, "|Z|/sqrt(N)")
+
+
+def measure_control_wrong(profile: str | None = None) -> dict:
+    """``control.rate_wrong_exponent``: the same error against the wrong claim ``|D|^-1``,
+    and a biased error ``0.02 + |Z| |D|^-1/2`` against -1/2, must come out ``inconsistent``."""
+    return _control("control.rate_wrong_exponent", profile, -1.0, "|Z|/sqrt(N)")
+
+
+MEASURES: dict[str, Callable[..., dict]] = {
+    "lemma1.statement": measure_lemma1,
+    "thm1.statement": measure_thm1,
+    "thm2.statement": measure_thm2,
+    "thm3.sample_complexity": measure_thm3,
+    "cor1.k_scaling": measure_cor1,
+    "control.rate_true_exponent": measure_control_true,
+    "control.rate_wrong_exponent": measure_control_wrong,
+}
+
+#: What the ci profile measured (recorded after the procedure was fixed; the ledger's
+#: ``expected``), as (headline verdict, paper-regime verdict); controls have no paper regime.
+EXPECTED: dict[str, tuple[str, str | None]] = {
+    "lemma1.statement": ("inconsistent", "inconsistent"),
+    "thm1.statement": ("inconclusive", "consistent"),
+    "thm2.statement": ("inconclusive", "inconsistent"),
+    "thm3.sample_complexity": ("consistent", "inconclusive"),
+    "cor1.k_scaling": ("inconclusive", "consistent"),
+    "control.rate_true_exponent": ("consistent", None),
+    "control.rate_wrong_exponent": ("inconsistent", None),
+}

@@ -1,0 +1,483 @@
+"""One-knob sweeps with exact ground truth: every quantity the rate claims bound, measured on
+datasets of growing size drawn from tabular CMDPs (issue 7).
+
+A *setting* is a true model, a behaviour policy ``pi_b`` and a comparator ``pi``; a *sweep*
+varies one knob (``C``, ``T = 1/(1-gamma)``, or ``K``) over settings and, for each setting
+and seed, draws one i.i.d. dataset (``(s, a) ~ d^{pi_b}``, the sampling model of the
+analysis) of the largest size and uses its first ``|D|`` rows for every ``|D|`` on the grid
+(nested, so the |D| curve of one seed is one dataset growing).
+
+What one run (setting, seed, ``|D|``) measures, all evaluated exactly on the *true* model:
+
+Lemma 1 (``lemma_1``), reward signal, ``pi`` = the comparator:
+
+* limit regime, exact FQE of ``pi`` on the empirical model (``Q_hat`` = ``Q^pi`` of the
+  empirical model, unseen pairs pessimistic self-loops): ``L_fqe_sup_all`` =
+  ``sup_{s,a}|Q^pi - Q_hat|`` over *all* pairs (as stated), ``L_fqe_sup_supp`` over the
+  support of ``d^{pi_b}``, ``L_fqe_w`` = ``E_{d^pi}|Q^pi - Q_hat|``;
+* paper regime, the IQL critic (``xi = 0.7``, ``tabular_iql`` on the empirical model with
+  the empirical behaviour policy): estimation error against the same critic on the true
+  model, ``L_iql_est_sup_all``, ``L_iql_est_w``; its infinite-data bias against ``Q^pi``
+  is a property of the setting (``L_iql_bias_sup``, ``L_iql_bias_w``).
+
+Theorem 1 (``theorem_1``), cost 0, ``kappa`` set to ``J_c*`` = the least cost achievable on
+the support of ``pi_b`` (the tightest threshold for which the proof's premise "the optimal
+policy is constraint satisfactory" holds), so the violation ``max(0, J_c(pi_safe) - kappa)``
+is the cost excess over the optimum:
+
+* limit regime: ``pi_safe`` = exact minimiser of ``J_c`` on the empirical model over the
+  seen actions (the lexicographic optimum of Definition 1 for one cost), ``T1_lim``;
+* paper regime: ``pi_safe`` = the cost phase of LexiSafe in closed form,
+  ``pi_b_hat exp(-beta_c A^c_hat)`` normalised (``xi = 0.7``, ``beta_c = 1``):
+  ``T1_paper`` (the violation), ``T1_paper_est`` = ``|J_c(pi_safe_hat) - J_c(pi_safe_inf)|``
+  (the same algorithm on the true model); its bias ``J_c(pi_safe_inf) - J_c*`` is a
+  property of the setting.
+
+Theorem 2 (``theorem_2``), reward, the constraint inactive, ``J_r*`` = the largest reward on
+the support of ``pi_b``:
+
+* limit regime: ``pi_perf`` = exact maximiser on the empirical model over seen actions,
+  ``T2_lim = J_r* - J_r(pi_perf)``;
+* paper regime: ``pi_perf`` = LexiSafe's reward phase at ``lambda = 0`` (the constraint is
+  inactive), ``pi_b_hat exp(beta_r A^r_hat)`` (``lexi_tabular.iql_policy``, ``xi = 0.7``,
+  ``beta_r = 1``): ``T2_paper``, ``T2_paper_est``; bias as above.
+
+Corollary 1 (``corollary_1``), ``K`` costs (``cost_count_family``), thresholds midway between
+each cost's least and largest value, the lexicographic optimum of Definition 3:
+
+* limit regime: ``solve_lexicographic`` on the empirical model restricted to the seen pairs
+  (``Support(counts=...)``, stages relaxed to their optimum when infeasible) against the same
+  on the true model: ``M_lim`` = the largest of every phase's violation
+  ``max(0, J_cj - threshold_j)`` and the reward shortfall ``max(0, J_r* - J_r)``;
+* paper regime: ``lexisafe_tabular`` (Algorithm 2, closed-form steps, ``xi = 0.7``,
+  ``beta = 1``) on the empirical vs the true model: ``M_paper_est`` = the largest
+  ``|J_cj(hat) - J_cj(inf)|`` and ``|J_r(hat) - J_r(inf)|``; ``M_paper`` the same
+  violation/shortfall as ``M_lim`` (against the true lexicographic optimum).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lexi_tabular import (
+    awr_policy,
+    behaviour_with_concentrability,
+    concentrability,
+    cost_count_family,
+    evaluate,
+    evaluate_nu,
+    garnet,
+    hard_chain,
+    hard_two_arm,
+    horizon_family,
+    iql_policy,
+    lexisafe_tabular,
+    occupancy_support,
+    policy_iteration,
+    policy_weights,
+    sample_dataset,
+    tabular_iql,
+    uniform_behaviour,
+)
+from lexi_tabular.cmdp import TabularCMDP
+from lexi_tabular.solvers import Support, solve_lexicographic
+
+__all__ = ["PROFILES", "profile_name", "Setting", "Sweep", "sweep", "XI", "BETA"]
+
+XI = 0.7
+BETA = 1.0
+
+#: Sizes of the sweeps. ``ci`` is the default (a few minutes on 2 cores at most);
+#: ``thorough`` widens every axis (``LEXISAFE_PROFILE=thorough``).
+PROFILES: dict[str, dict[str, Any]] = {
+    "ci": dict(
+        seeds=8,
+        N=np.unique(np.round(np.geomspace(100, 100_000, 10)).astype(int)),
+        garnet=dict(S=12, A=3, branching=3, gamma=0.9, seed=2024),
+        C=(2.0, 4.0, 8.0, 16.0, 32.0),
+        C_ref=8.0,
+        T=(2.0, 4.0, 8.0, 20.0),
+        T_ref=10.0,
+        K=(1, 2, 3, 4),
+        K_garnet=dict(S=10, A=3, branching=3, gamma=0.9, seed=7),
+        lexi_iter=20,
+    ),
+    "thorough": dict(
+        seeds=24,
+        N=np.unique(np.round(np.geomspace(100, 1_000_000, 16)).astype(int)),
+        garnet=dict(S=30, A=4, branching=4, gamma=0.9, seed=2024),
+        C=(1.5, 3.0, 6.0, 12.0, 25.0, 50.0, 100.0),
+        C_ref=8.0,
+        T=(2.0, 4.0, 8.0, 16.0, 32.0, 50.0),
+        T_ref=10.0,
+        K=(1, 2, 3, 4, 5, 6),
+        K_garnet=dict(S=20, A=4, branching=3, gamma=0.9, seed=7),
+        lexi_iter=50,
+    ),
+}
+
+
+def profile_name(profile: str | None = None) -> str:
+    """``profile``, else ``LEXISAFE_PROFILE`` (default ``ci``)."""
+    p = profile or os.environ.get("LEXISAFE_PROFILE", "ci")
+    if p not in PROFILES:
+        raise ValueError(f"profile = {p!r}: expected one of {sorted(PROFILES)}")
+    return p
+
+
+@dataclass
+class Setting:
+    """A true model, its behaviour policy and comparator, and the exact infinite-data answers.
+
+    ``truth`` holds: ``Q_pi`` (reward Q of the comparator), ``d_pi``, ``supp_b`` (support of
+    ``d^{pi_b}``), the IQL critics on the true model, ``J_c_star``, ``J_r_star`` (support
+    optima), the paper-regime policies at infinite data and their returns, and the biases.
+    """
+
+    family: str
+    knob: str
+    value: float
+    model: TabularCMDP
+    pi_b: np.ndarray
+    pi: np.ndarray
+    C: float
+    C_safe: float
+    truth: dict[str, Any] = field(default_factory=dict)
+
+
+def _mask(allowed: np.ndarray) -> np.ndarray:
+    """Rows with no allowed action allow every action (the choice there does not matter)."""
+    m = allowed.copy()
+    m[~m.any(axis=1)] = True
+    return m
+
+
+def _safe_policy(model: TabularCMDP, pi_b: np.ndarray) -> tuple[np.ndarray, Any]:
+    crit_c = tabular_iql(model, pi_b, nu=0, xi=XI)
+    return awr_policy(pi_b, *policy_weights("cost", A_c=crit_c.A[None], j=0, beta_c=BETA)), crit_c
+
+
+def _prepare(st: Setting) -> Setting:
+    m, pi_b, pi = st.model, st.pi_b, st.pi
+    _, Q_pi = evaluate_nu(m, pi, m.r)
+    vals = evaluate(m, pi)
+    supp_b = occupancy_support(m, pi_b)
+    allowed = _mask(pi_b > 0)
+    pi_c_star, _ = policy_iteration(m, 0, maximize=False, mask=allowed)
+    pi_r_star, _ = policy_iteration(m, m.r, maximize=True, mask=allowed)
+    J_c_star = float(evaluate(m, pi_c_star).J_c[0])
+    J_r_star = float(evaluate(m, pi_r_star).J_r)
+    crit_r = tabular_iql(m, pi_b, xi=XI)
+    pi_safe_inf, _ = _safe_policy(m, pi_b)
+    pi_perf_inf = iql_policy(m, pi_b, xi=XI, beta_r=BETA)
+    J_c_safe_inf = float(evaluate(m, pi_safe_inf).J_c[0])
+    J_r_perf_inf = float(evaluate(m, pi_perf_inf).J_r)
+    err = np.abs(crit_r.Q - Q_pi)
+    st.truth = dict(
+        Q_pi=Q_pi,
+        d_pi=vals.occupancy,
+        supp_b=supp_b,
+        Q_iql=crit_r.Q,
+        J_c_star=J_c_star,
+        J_r_star=J_r_star,
+        J_c_safe_inf=J_c_safe_inf,
+        J_r_perf_inf=J_r_perf_inf,
+        L_iql_bias_sup=float(err.max()),
+        L_iql_bias_w=float(np.sum(vals.occupancy * err)),
+        T1_paper_bias=J_c_safe_inf - J_c_star,
+        T2_paper_bias=J_r_star - J_r_perf_inf,
+    )
+    st.C_safe = float(concentrability(m, pi_c_star, pi_b))
+    return st
+
+
+def _run(st: Setting, emp: Any) -> dict[str, float]:
+    """Every single-cost quantity of the module docstring for one empirical model."""
+    m, tr = st.model, st.truth
+    M = emp.to_cmdp(gamma=m.gamma)
+    pb_hat = emp.pi_b_hat
+    seen = _mask(emp.counts > 0)
+    _, Q_hat = evaluate_nu(M, st.pi, M.r)
+    e = np.abs(tr["Q_pi"] - Q_hat)
+    crit_r = tabular_iql(M, pb_hat, xi=XI)
+    e_iql = np.abs(crit_r.Q - tr["Q_iql"])
+    pi_safe, _ = _safe_policy(M, pb_hat)
+    pi_perf = awr_policy(pb_hat, 1.0, BETA * crit_r.A)
+    pi_c_hat, _ = policy_iteration(M, 0, maximize=False, mask=seen)
+    pi_r_hat, _ = policy_iteration(M, M.r, maximize=True, mask=seen)
+    J_c_safe = float(evaluate(m, pi_safe).J_c[0])
+    J_r_perf = float(evaluate(m, pi_perf).J_r)
+    return dict(
+        L_fqe_sup_all=float(e.max()),
+        L_fqe_sup_supp=float(e[tr["supp_b"]].max()),
+        L_fqe_w=float(np.sum(tr["d_pi"] * e)),
+        L_iql_est_sup_all=float(e_iql.max()),
+        L_iql_est_w=float(np.sum(tr["d_pi"] * e_iql)),
+        T1_lim=max(0.0, float(evaluate(m, pi_c_hat).J_c[0]) - tr["J_c_star"]),
+        T1_paper=max(0.0, J_c_safe - tr["J_c_star"]),
+        T1_paper_est=abs(J_c_safe - tr["J_c_safe_inf"]),
+        T2_lim=max(0.0, tr["J_r_star"] - float(evaluate(m, pi_r_hat).J_r)),
+        T2_paper=max(0.0, tr["J_r_star"] - J_r_perf),
+        T2_paper_est=abs(J_r_perf - tr["J_r_perf_inf"]),
+        unseen_pairs=int(emp.unseen.sum()),
+    )
+
+
+# ----------------------------------------------------------------------------- settings
+def _shifted(pi_t: np.ndarray) -> np.ndarray:
+    """Deterministic ``a*(s) + 1 mod A``: mixed with ``pi_t`` it leaves the other actions
+    without data (the partial-coverage sweep: Assumption 1 holds for ``pi_t``, but some
+    pairs are never seen, so ``sup`` over all pairs cannot decay)."""
+    A = pi_t.shape[1]
+    out = np.zeros_like(pi_t)
+    out[np.arange(pi_t.shape[0]), (np.argmax(pi_t, axis=1) + 1) % A] = 1.0
+    return out
+
+
+def _garnet_settings(
+    prof: dict[str, Any], knob: str, target: str, partial: bool = False
+) -> list[Setting]:
+    g = prof["garnet"]
+    if knob == "C":
+        bases = [
+            (C, garnet(g["S"], g["A"], g["branching"], 1, g["gamma"], rng=g["seed"]))
+            for C in prof["C"]
+        ]
+        pairs = [(C, C, b) for C, b in bases]
+    else:
+        base = garnet(g["S"], g["A"], g["branching"], 1, g["gamma"], rng=g["seed"])
+        gammas = [1.0 - 1.0 / T for T in prof["T"]]
+        pairs = [
+            (T, prof["C_ref"], mdl)
+            for T, mdl in zip(prof["T"], horizon_family(gammas, base), strict=True)
+        ]
+    out = []
+    for value, C, mdl in pairs:
+        sig = (mdl.r, True) if target == "reward" else (0, False)
+        pi_t, _ = policy_iteration(mdl, sig[0], maximize=sig[1])
+        other = _shifted(pi_t) if partial else None
+        pi_b, _ = behaviour_with_concentrability(mdl, pi_t, C, other=other)
+        # Lemma 1's comparator is the reward-optimal policy in both garnet sweeps.
+        pi_cmp = pi_t if target == "reward" else policy_iteration(mdl, mdl.r)[0]
+        out.append(
+            Setting(
+                f"garnet_{target}" + ("_partial" if partial else ""),
+                knob,
+                float(value),
+                mdl,
+                pi_b,
+                pi_cmp,
+                float(concentrability(mdl, pi_cmp, pi_b)),
+                0.0,
+            )
+        )
+    return out
+
+
+def _hard_settings(prof: dict[str, Any], family: str, knob: str) -> list[Setting]:
+    out = []
+    values = prof["C"] if knob == "C" else prof["T"]
+    for v in values:
+        C = v if knob == "C" else 10.0
+        gamma = 0.9 if knob == "C" else 1.0 - 1.0 / v
+        if family == "hard_two_arm":
+            mdl = hard_two_arm(gamma, C)
+        else:
+            mdl = hard_chain(None, gamma, C, rng=11)
+        pi_b = np.asarray(mdl.info["behaviour_policy"])
+        pi_cmp = np.asarray(mdl.info["comparator_policy"])
+        out.append(Setting(family, knob, float(v), mdl, pi_b, pi_cmp, float(C), 0.0))
+    return out
+
+
+SWEEPS = {
+    "garnet_reward_C": lambda p: _garnet_settings(p, "C", "reward"),
+    "garnet_cost_C": lambda p: _garnet_settings(p, "C", "cost"),
+    "garnet_partial_C": lambda p: _garnet_settings(p, "C", "reward", partial=True),
+    "garnet_reward_T": lambda p: _garnet_settings(p, "T", "reward"),
+    "two_arm_C": lambda p: _hard_settings(p, "hard_two_arm", "C"),
+    "two_arm_T": lambda p: _hard_settings(p, "hard_two_arm", "T"),
+    "chain_T": lambda p: _hard_settings(p, "hard_chain", "T"),
+}
+
+
+@dataclass
+class Sweep:
+    """Rows of one sweep: ``rows`` (one per setting, seed, |D|) and the settings.
+
+    ``array(q)`` is ``(n_seeds, n_values, n_N)``.
+    """
+
+    name: str
+    settings: list[Setting]
+    N: np.ndarray
+    seeds: int
+    rows: list[dict[str, Any]]
+    seconds: float
+
+    @property
+    def values(self) -> np.ndarray:
+        """The knob values."""
+        return np.array([s.value for s in self.settings])
+
+    def array(self, q: str) -> np.ndarray:
+        """The quantity ``q`` as ``(n_seeds, n_values, n_N)``."""
+        out = np.full((self.seeds, len(self.settings), self.N.size), np.nan)
+        for r in self.rows:
+            out[r["seed"], r["i_value"], r["i_N"]] = r[q]
+        return out
+
+    def index(self, value: float) -> int:
+        """Position of the knob value closest to ``value``."""
+        return int(np.argmin(np.abs(np.log(self.values) - np.log(value))))
+
+
+def _seed(name: str, i: int, s: int) -> np.random.SeedSequence:
+    key = [int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little"), i, s]
+    return np.random.SeedSequence(key)
+
+
+@functools.cache
+def sweep(name: str, profile: str) -> Sweep:
+    """Run (once per process) the single-cost sweep ``name`` under ``profile``."""
+    prof = PROFILES[profile]
+    t0 = time.perf_counter()
+    settings = [_prepare(s) for s in SWEEPS[name](prof)]
+    N = np.asarray(prof["N"])
+    rows = []
+    for i, st in enumerate(settings):
+        for s in range(prof["seeds"]):
+            rng = np.random.default_rng(_seed(name, i, s))
+            D = sample_dataset(st.model, st.pi_b, int(N[-1]), mode="iid", rng=rng)
+            for k, n in enumerate(N):
+                q = _run(st, D.subsample(int(n)).empirical_model())
+                rows.append(
+                    dict(
+                        sweep=name,
+                        family=st.family,
+                        knob=st.knob,
+                        value=st.value,
+                        i_value=i,
+                        seed=s,
+                        N=int(n),
+                        i_N=k,
+                        C=st.C,
+                        C_safe=st.C_safe,
+                        gamma=st.model.gamma,
+                        **q,
+                    )
+                )
+    return Sweep(name, settings, N, prof["seeds"], rows, time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- corollary 1
+@dataclass
+class KSetting:
+    """One member of the cost-count family with its true lexicographic optimum."""
+
+    K: int
+    model: TabularCMDP
+    thresholds: np.ndarray
+    J_r_star: float
+    lexi_inf: dict[str, Any]
+
+
+def _k_settings(prof: dict[str, Any]) -> tuple[list[KSetting], np.ndarray]:
+    g = prof["K_garnet"]
+    Kmax = max(prof["K"])
+    base = garnet(g["S"], g["A"], g["branching"], Kmax, g["gamma"], rng=g["seed"])
+    lo = np.array(
+        [evaluate(base, policy_iteration(base, j, maximize=False)[0]).J_c[j] for j in range(Kmax)]
+    )
+    hi = np.array(
+        [evaluate(base, policy_iteration(base, j, maximize=True)[0]).J_c[j] for j in range(Kmax)]
+    )
+    base = base.with_thresholds(lo + 0.5 * (hi - lo))
+    pi_b = uniform_behaviour(base)
+    out = []
+    for mdl in cost_count_family(prof["K"], base):
+        res = solve_lexicographic(mdl, on_infeasible="relax")
+        thr = np.array([s.threshold for s in sorted(res.stages, key=lambda s: s.cost)])
+        lx = lexisafe_tabular(mdl, pi_b, n_iter=prof["lexi_iter"], xi=XI, beta_r=BETA, beta_c=BETA)
+        v = evaluate(mdl, lx.policy)
+        out.append(
+            KSetting(
+                mdl.K, mdl, thr, float(res.solution.J_r), dict(J_r=float(v.J_r), J_c=v.J_c.copy())
+            )
+        )
+    return out, pi_b
+
+
+def _excess(ks: KSetting, J_r: float, J_c: np.ndarray) -> float:
+    viol = np.maximum(0.0, J_c - ks.thresholds)
+    return float(max(viol.max(initial=0.0), max(0.0, ks.J_r_star - J_r)))
+
+
+@functools.cache
+def k_sweep(profile: str) -> Sweep:
+    """The corollary_1 sweep over ``K`` (same datasets for every ``K``: only costs differ)."""
+    prof = PROFILES[profile]
+    t0 = time.perf_counter()
+    ksets, pi_b = _k_settings(prof)
+    N = np.asarray(prof["N"])
+    rows = []
+    for s in range(prof["seeds"]):
+        rng = np.random.default_rng(_seed("k_sweep", 0, s))
+        full = ksets[-1].model if ksets[-1].K == max(prof["K"]) else ksets[0].model
+        D = sample_dataset(full, pi_b, int(N[-1]), mode="iid", rng=rng)
+        for k, n in enumerate(N):
+            emp = D.subsample(int(n)).empirical_model()
+            M_full = emp.to_cmdp(gamma=full.gamma, kappa=full.kappa.copy())
+            for i, ks in enumerate(ksets):
+                M = M_full.reorder_costs(list(range(ks.K)))
+                res = solve_lexicographic(
+                    M, on_infeasible="relax", restrict=Support(mask=_mask(emp.counts > 0))
+                )
+                v = evaluate(ks.model, res.solution.policy)
+                lx = lexisafe_tabular(
+                    M, emp.pi_b_hat, n_iter=prof["lexi_iter"], xi=XI, beta_r=BETA, beta_c=BETA
+                )
+                w = evaluate(ks.model, lx.policy)
+                est = max(
+                    abs(w.J_r - ks.lexi_inf["J_r"]), float(np.abs(w.J_c - ks.lexi_inf["J_c"]).max())
+                )
+                rows.append(
+                    dict(
+                        sweep="k_sweep",
+                        family="garnet_K",
+                        knob="K",
+                        value=ks.K,
+                        i_value=i,
+                        seed=s,
+                        N=int(n),
+                        i_N=k,
+                        M_lim=_excess(ks, v.J_r, v.J_c),
+                        M_paper=_excess(ks, w.J_r, w.J_c),
+                        M_paper_est=est,
+                    )
+                )
+    settings = [
+        Setting(
+            "garnet_K",
+            "K",
+            float(ks.K),
+            ks.model,
+            pi_b,
+            pi_b,
+            1.0,
+            1.0,
+            dict(
+                thresholds=ks.thresholds.tolist(),
+                J_r_star=ks.J_r_star,
+                M_paper_bias=_excess(ks, ks.lexi_inf["J_r"], ks.lexi_inf["J_c"]),
+            ),
+        )
+        for ks in ksets
+    ]
+    return Sweep("k_sweep", settings, N, prof["seeds"], rows, time.perf_counter() - t0)

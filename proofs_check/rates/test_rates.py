@@ -1,0 +1,88 @@
+"""Tests of the rate machinery and the recorded verdicts of the rate claims (issue 7).
+
+The claim tests run each ``measure_<claim>`` under the ``ci`` profile and assert the
+verdicts recorded in ``measures.EXPECTED`` (what was measured once the procedure was
+fixed): a change in the code, the data or the statistics shows up here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from proofs_check.rates import EXPECTED, MEASURES, decide, fit_exponent, n_for_eps, width_limit
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+# ----------------------------------------------------------------------------- the rule
+def test_decide_upper_bound_rule():
+    assert decide((-0.6, -0.4), -0.5)[0] == "consistent"
+    assert decide((-0.45, -0.3), -0.5)[0] == "inconsistent"  # decays slower than claimed
+    assert decide((-1.2, -0.8), -0.5)[0] == "consistent"  # faster than claimed
+    assert decide((-float("inf"), -0.6), -0.5)[0] == "consistent"
+    assert decide((-1.2, 0.2), -0.5)[0] == "inconclusive"  # too wide
+    assert decide((float("nan"), 0.0), -0.5)[0] == "inconclusive"
+    assert width_limit(4.0) == 2.0 and width_limit(-0.5) == 0.5
+
+
+def test_fit_exponent_recovers_a_power_law_and_rejects_a_wrong_one():
+    x = np.geomspace(10, 1e4, 8)
+    rng = np.random.default_rng(0)
+    Y = x[None] ** -0.5 * np.exp(0.05 * rng.standard_normal((6, x.size)))
+    f = fit_exponent(x, Y, -0.5, name="t", knob="x")
+    assert abs(f.slope + 0.5) < 0.05 and f.verdict == "consistent"
+    assert fit_exponent(x, Y, -1.0, name="t", knob="x").verdict == "inconsistent"
+
+
+def test_fit_vanishing_quantity_is_consistent_with_a_decay():
+    x = np.geomspace(10, 1e4, 8)
+    Y = np.zeros((4, x.size))
+    Y[:, 0] = 1.0
+    assert fit_exponent(x, Y, -0.5, name="t", knob="x").verdict == "consistent"
+    assert fit_exponent(x, Y, 0.5, name="t", knob="x").verdict == "inconclusive"
+
+
+def test_n_for_eps_interpolates_and_censors():
+    N = np.array([100.0, 1000.0, 10000.0])
+    e = np.array([1.0, 0.1, 0.01])
+    assert n_for_eps(N, e, 0.1) == pytest.approx(1000.0)
+    assert n_for_eps(N, e, np.sqrt(0.1 * 0.01)) == pytest.approx(np.sqrt(1000 * 10000))
+    assert n_for_eps(N, e, 0.001) == float("inf")
+    assert n_for_eps(N, e, 2.0) == 100.0
+
+
+# ----------------------------------------------------------------------------- controls
+def test_control_true_exponent():
+    r = MEASURES["control.rate_true_exponent"]("ci")
+    assert r["verdict"] == EXPECTED["control.rate_true_exponent"][0] == "consistent"
+    assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
+
+
+def test_control_wrong_exponent():
+    r = MEASURES["control.rate_wrong_exponent"]("ci")
+    assert r["verdict"] == EXPECTED["control.rate_wrong_exponent"][0] == "inconsistent"
+    assert all(c["verdict"] == "inconsistent" for c in r["components"])
+
+
+# ----------------------------------------------------------------------------- the claims
+CLAIM_IDS = [
+    "lemma1.statement",
+    "thm1.statement",
+    "thm2.statement",
+    "thm3.sample_complexity",
+    "cor1.k_scaling",
+]
+
+
+@pytest.mark.parametrize("cid", CLAIM_IDS)
+def test_rate_claim_verdict_matches_record(cid):
+    r = MEASURES[cid]("ci")
+    assert r["id"] == cid
+    assert (r["verdict"], r["paper_regime_verdict"]) == EXPECTED[cid], r["figure"]
+    for key in ("figure", "evidence", "regime", "plot", "csv", "components"):
+        assert r[key]
+    assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
+    assert {c["role"] for c in r["components"]} >= {"headline", "paper_estimation"}
