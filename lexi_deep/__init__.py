@@ -7,6 +7,7 @@ from .evaluation import (
     TabularEvaluation,
     evaluate_gym,
     evaluate_tabular,
+    mean_and_se,
     policy_table,
 )
 from .losses import (
@@ -27,6 +28,7 @@ from .networks import (
     GaussianPolicy,
     soft_update,
 )
+from .perf import retain_freed_memory
 from .trainers import (
     ALGORITHMS,
     BCTrainer,
@@ -69,8 +71,10 @@ __all__ = [
     "evaluate_tabular",
     "expectile_loss",
     "lagrange_update",
+    "mean_and_se",
     "load_checkpoint",
     "policy_table",
+    "retain_freed_memory",
     "reward_phase_policy_loss",
     "safe_trajectory_mask",
     "sampling_generator",

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,7 @@ __all__ = [
     "policy_table",
     "evaluate_tabular",
     "evaluate_gym",
+    "mean_and_se",
 ]
 
 
@@ -85,13 +87,34 @@ def evaluate_tabular(
 
 @dataclass(frozen=True)
 class RolloutEvaluation:
-    """Undiscounted episode returns and costs over rollouts (mean and standard error)."""
+    """Undiscounted episode returns and costs over rollouts (mean and standard error).
+
+    ``reward_se``, ``cost_se``: sample standard deviation (ddof 1) over sqrt(episodes); NaN
+    for one episode. ``episode_rewards``, ``episode_costs``: the per-episode sums ``(E,)``.
+    """
 
     reward_mean: float
     reward_se: float
     cost_mean: float
     cost_se: float
     episodes: int
+    episode_rewards: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    episode_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def _n_agents(policy: torch.nn.Module) -> int:
+    net = getattr(policy, "net", None)
+    members = getattr(net, "members", None)
+    return int(members[0]) if members else 1
+
+
+def mean_and_se(x: Any) -> tuple[float, float]:
+    """Sample mean and standard error ``std(ddof=1) / sqrt(n)`` (NaN for n = 1)."""
+    x = np.asarray(x, np.float64)
+    if x.size == 0:
+        raise ValueError("mean_and_se: no values")
+    se = float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")
+    return float(x.mean()), se
 
 
 @torch.no_grad()
@@ -103,18 +126,39 @@ def evaluate_gym(
     seed: int,
     agent: int = 0,
     deterministic: bool = True,
+    features: Any = None,
+    obs_fn: Callable[[Any], Any] | None = None,
+    max_steps: int | None = None,
 ) -> RolloutEvaluation:
-    """Roll out the policy in a gymnasium env whose ``info["cost"]`` carries the step cost;
-    episode ``e`` resets with ``seed + e``."""
+    """Roll out the policy in a gymnasium env whose ``info["cost"]`` carries the step cost
+    (0 where absent); episode ``e`` resets with ``seed + e``; returns and costs are the
+    undiscounted episode sums (DSRL's evaluation).
+
+    Args:
+        deterministic: argmax / the Gaussian mean; else sample with a ``torch.Generator``
+            seeded by ``seed``.
+        features: an ``(S, d)`` table for integer observations (e.g. ``np.eye(S)`` for a
+            policy trained on one-hot states of a ``TabularCMDPEnv``).
+        obs_fn: any other map from the env's observation to the policy's input.
+        max_steps: cut every episode after this many steps (default: the env's own end).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes = {episodes}: must be >= 1")
+    if features is not None and obs_fn is not None:
+        raise ValueError("pass features or obs_fn, not both")
     policy = _policy_of(trainer_or_policy)
-    G = policy.net.members[0]
+    G = _n_agents(policy)
+    if not 0 <= agent < G:
+        raise ValueError(f"agent = {agent}: the policy has {G} agents")
+    table = None if features is None else np.asarray(features, np.float32)
     gen = torch.Generator().manual_seed(seed)
     R, C = [], []
     for e in range(episodes):
         obs, _ = env.reset(seed=seed + e)
-        done, ret, cost = False, 0.0, 0.0
+        done, ret, cost, t = False, 0.0, 0.0, 0
         while not done:
-            x = torch.as_tensor(np.asarray(obs, np.float32).reshape(1, 1, -1)).expand(G, 1, -1)
+            o = table[int(obs)] if table is not None else obs_fn(obs) if obs_fn else obs
+            x = torch.as_tensor(np.asarray(o, np.float32).reshape(1, 1, -1)).expand(G, 1, -1)
             if policy.discrete:
                 p = policy.probs(x)[agent, 0]
                 a = (
@@ -127,12 +171,10 @@ def evaluate_gym(
             obs, r, term, trunc, info = env.step(a)
             ret += float(r)
             cost += float(info.get("cost", 0.0))
-            done = term or trunc
+            t += 1
+            done = term or trunc or (max_steps is not None and t >= max_steps)
         R.append(ret)
         C.append(cost)
     R, C = np.asarray(R), np.asarray(C)
-
-    def se(x: np.ndarray) -> float:
-        return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
-
-    return RolloutEvaluation(float(R.mean()), se(R), float(C.mean()), se(C), episodes)
+    (rm, rs), (cm, cs) = mean_and_se(R), mean_and_se(C)
+    return RolloutEvaluation(rm, rs, cm, cs, episodes, R, C)

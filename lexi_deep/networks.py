@@ -1,9 +1,9 @@
 """Networks: stacked-parameter ensemble MLPs, the critics, and the two policy families.
 
 An ensemble holds one parameter tensor per layer of shape ``(*members, in, out)``; a forward
-pass is one batched matmul over all members (``torch.matmul`` broadcasting), never a Python
-loop over members. Critics stack the reward and all K costs (and the twin copies, and the B
-agents) as members; the policy stacks the B agents.
+pass is one batched ``baddbmm`` per layer over all members (bias fused as the accumulator),
+never a Python loop over members. Critics stack the reward and all K costs (and the twin
+copies, and the B agents) as members; the policy stacks the B agents.
 """
 
 from __future__ import annotations
@@ -43,7 +43,15 @@ class EnsembleLinear(nn.Module):
         self.members = tuple(members)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.matmul(x, self.weight) + self.bias.unsqueeze(-2)
+        """One ``baddbmm`` over the flattened members: the bias is the gemm's accumulator
+        (no separate broadcast add), and an input shared by several members (a broadcast
+        axis of size 1) is expanded once, not per layer."""
+        *_, n_in, n_out = self.weight.shape
+        lead = torch.broadcast_shapes(x.shape[:-2], self.members)
+        x3 = x.expand(*lead, *x.shape[-2:]).reshape(-1, x.shape[-2], n_in)
+        w3 = self.weight.expand(*lead, n_in, n_out).reshape(-1, n_in, n_out)
+        b3 = self.bias.expand(*lead, n_out).reshape(-1, 1, n_out)
+        return torch.baddbmm(b3, x3, w3).reshape(*lead, x.shape[-2], n_out)
 
 
 class EnsembleMLP(nn.Module):
@@ -66,11 +74,23 @@ class EnsembleMLP(nn.Module):
         self.members = tuple(members)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` broadcastable to ``(*members, N, in_dim)`` -> ``(*members, N, out_dim)``.
+
+        Runs on the flattened member axis throughout: one ``expand`` of a shared input, then
+        per layer one ``baddbmm`` and an in-place ReLU on its (non-view) output, so autograd
+        keeps no extra copies; one reshape at the end."""
+        lead = torch.broadcast_shapes(x.shape[:-2], self.members)
+        n = x.shape[-2]
+        h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
+        last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < len(self.layers) - 1:
-                x = torch.relu(x)
-        return x
+            w, b = layer.weight, layer.bias
+            if tuple(lead) != self.members:
+                w, b = w.expand(*lead, *w.shape[-2:]), b.expand(*lead, b.shape[-1])
+            h = torch.baddbmm(b.reshape(-1, 1, b.shape[-1]), h, w.reshape(-1, *w.shape[-2:]))
+            if i < last:
+                h = torch.relu_(h)  # in place: baddbmm's backward does not need its output
+        return h.reshape(*lead, n, h.shape[-1])
 
     def member(self, index: tuple[int, ...]) -> nn.Sequential:
         """A plain ``nn.Sequential`` copy of one member (for tests and export)."""

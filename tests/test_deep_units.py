@@ -321,3 +321,43 @@ def test_public_names_have_docstrings():
         obj = getattr(lexi_deep, name)
         if callable(obj):
             assert obj.__doc__, name
+
+
+def _legacy_mlp(net, x):
+    """The ensemble forward as first written: broadcast matmul, bias add, ReLU."""
+    for i, layer in enumerate(net.layers):
+        x = torch.matmul(x, layer.weight) + layer.bias.unsqueeze(-2)
+        if i < len(net.layers) - 1:
+            x = torch.relu(x)
+    return x
+
+
+@pytest.mark.parametrize(
+    "members, x_lead", [((2, 2, 3), (2, 1, 1)), ((3,), (3,)), ((1,), (4,)), ((2, 3), ())]
+)
+def test_fused_ensemble_forward_and_gradients_equal_the_plain_formula(members, x_lead):
+    g = torch.Generator().manual_seed(1)
+    net = EnsembleMLP(6, 4, 9, 2, members, g)
+    x = torch.randn(*x_lead, 13, 6, generator=g, requires_grad=True)
+    out = net(x)
+    ref = _legacy_mlp(net, x)
+    assert out.shape == ref.shape
+    assert torch.allclose(out, ref, atol=1e-5)
+    w = torch.randn(ref.shape, generator=g)
+    grads = torch.autograd.grad((out * w).sum(), [x, *net.parameters()])
+    refs = torch.autograd.grad((ref * w).sum(), [x, *net.parameters()])
+    for a, b in zip(grads, refs, strict=True):
+        assert torch.allclose(a, b, atol=1e-4)
+    # the single layer agrees too
+    lin = net.layers[0]
+    assert torch.allclose(lin(x), torch.matmul(x, lin.weight) + lin.bias.unsqueeze(-2), atol=1e-5)
+    # negative control: dropping the bias changes the output
+    assert not torch.allclose(lin(x), torch.matmul(x, lin.weight), atol=1e-3)
+
+
+def test_retain_freed_memory_switches_and_restores():
+    from lexi_deep import retain_freed_memory
+
+    applied = retain_freed_memory(True)
+    assert isinstance(applied, bool)
+    assert retain_freed_memory(False) == applied
