@@ -7,9 +7,15 @@ way between the least achievable cost and the reward-greedy policy's cost). For 
   exact evaluation), ``solve_cmdp(solver="CLARABEL")`` (cvxpy + Clarabel, tol 1e-10);
 * raw ``scipy.optimize.linprog`` on the same matrices: HiGHS IPM without presolve, HiGHS
   default (``"highs"``), dual simplex;
-* the KL-ball program (Clarabel, eps = 0.1, pi_b uniform);
-* a K = 3 lexicographic solve (``on_infeasible="relax"``);
-* the decomposition backend, if ``lexi_tabular.decomposition`` exists.
+* the KL-ball program (eps = 0.1, pi_b uniform): Clarabel's own API on matrices built
+  here (the default), and Clarabel through cvxpy (the fallback);
+* a K = 3 lexicographic solve (``on_infeasible="relax"``), through the LP and through the
+  decomposition backend;
+* the decomposition backend (column generation), K = 1;
+* a sweep of 100 thresholds (kappa from the least achievable cost to the greedy policy's),
+  fresh ``solve_cmdp`` calls against one reused ``OccupancyProgram`` (``S <= --sweep-max``).
+
+``--large`` adds S = 100000 for the decomposition rows (minutes; the default run stays short).
 
 Each cell runs in a fresh forked process (its peak RSS is reported) ``--repeats`` times;
 the table shows medians and the ratio to the best raw HiGHS configuration of the same run.
@@ -58,14 +64,14 @@ def _run(name: str, S: int, q) -> None:
 
     from lexi_tabular.solvers import KLBall, OccupancyProgram, solve_cmdp, solve_lexicographic
 
-    K = 3 if name == "lexicographic K=3" else 1
+    K = 3 if name.startswith("lexicographic K=3") else 1
     m = _model(S, K)
     t0 = time.perf_counter()
     extra = ""
     if name == "solve_cmdp (HiGHS)":
         sol = solve_cmdp(m)
         extra = f"J_r={sol.J_r:.10g}"
-    elif name == "solve_cmdp (Clarabel)":
+    elif name == "solve_cmdp (Clarabel direct)":
         sol = solve_cmdp(m, solver="CLARABEL")
         extra = f"J_r={sol.J_r:.10g}"
     elif name.startswith("raw linprog"):
@@ -87,16 +93,36 @@ def _run(name: str, S: int, q) -> None:
             options=opts,
         )
         extra = f"J_r={-res.fun:.10g}"
-    elif name == "KL ball (Clarabel)":
+    elif name.startswith("KL ball"):
         pi_b = np.full((m.S, m.A), 1.0 / m.A)
-        sol = solve_cmdp(m, constraints=[np.inf], restrict=KLBall(pi_b, 0.1))
+        solver = "CVXPY:CLARABEL" if "cvxpy" in name else "CLARABEL"
+        t0 = time.perf_counter()
+        sol = solve_cmdp(m, constraints=[np.inf], restrict=KLBall(pi_b, 0.1), solver=solver)
         extra = f"J_r={sol.J_r:.10g}"
-    elif name == "lexicographic K=3":
-        res = solve_lexicographic(m, on_infeasible="relax")
+    elif name.startswith("lexicographic K=3"):
+        backend = "decomposition" if "decomp" in name else "lp"
+        t0 = time.perf_counter()
+        res = solve_lexicographic(m, on_infeasible="relax", backend=backend)
         extra = f"J_r={res.solution.J_r:.10g}"
+        if backend == "decomposition":
+            extra += f" rounds={res.solution.info['rounds_total']}"
+    elif name.startswith("sweep"):
+        inf = np.full(m.K, np.inf)
+        lo = solve_cmdp(m, maximize=0, constraints=inf).objective
+        hi = solve_cmdp(m, constraints=inf).J_c[0]
+        ks = np.linspace(lo + 1e-3 * (hi - lo), hi, 100)
+        t0 = time.perf_counter()
+        if "fresh" in name:
+            sols = [solve_cmdp(m, constraints=[k]) for k in ks]
+        else:
+            prog = OccupancyProgram(m)
+            sols = [prog.solve([k]) for k in ks]
+        dt = time.perf_counter() - t0
+        extra = f"{100 / dt:.0f} solves/s, sum J_r={sum(x.J_r for x in sols):.10g}"
     elif name == "decomposition":
+        t0 = time.perf_counter()
         sol = solve_cmdp(m, backend="decomposition")
-        extra = f"J_r={sol.J_r:.10g}"
+        extra = f"J_r={sol.J_r:.10g} rounds={sol.info['rounds']}"
     dt = time.perf_counter() - t0
     q.put((dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, extra))
 
@@ -126,22 +152,25 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--kl-max", type=int, default=1000, help="largest S for the KL program")
+    ap.add_argument("--sweep-max", type=int, default=100, help="largest S for the sweeps")
+    ap.add_argument("--large", action="store_true", help="add S = 100000 (decomposition rows only)")
     args = ap.parse_args()
-    try:
-        import lexi_tabular.decomposition  # noqa: F401
-
-        has_dec = True
-    except ImportError:
-        has_dec = False
+    if args.large and 100000 not in args.sizes:
+        args.sizes.append(100000)
     names = [
         "raw linprog ipm nopresolve",
         "raw linprog highs default",
         "raw linprog dual simplex",
         "solve_cmdp (HiGHS)",
-        "solve_cmdp (Clarabel)",
-        "KL ball (Clarabel)",
+        "solve_cmdp (Clarabel direct)",
+        "KL ball (Clarabel direct)",
+        "KL ball (cvxpy+Clarabel)",
         "lexicographic K=3",
-    ] + (["decomposition"] if has_dec else [])
+        "lexicographic K=3 decomp.",
+        "decomposition",
+        "sweep 100 kappa, fresh",
+        "sweep 100 kappa, program",
+    ]
     print(
         f"{'S':>6} | {'configuration':<28} | {'median s':>9} | {'x best raw':>10} | "
         f"{'peak RSS MB':>11} | check"
@@ -151,7 +180,8 @@ def main() -> None:
             n
             for n in names
             if not (n.startswith("KL") and S > args.kl_max)
-            and not (S > 5000 and n != "decomposition")
+            and not (n.startswith("sweep") and S > args.sweep_max)
+            and not (S > 5000 and "decomp" not in n)
         ]
         # Interleave the repeats (every configuration once per round), so that load from
         # other processes on this shared machine biases no configuration in particular.

@@ -30,6 +30,7 @@ from .data import (
     uniform_behaviour,
 )
 from .data import concatenate as concatenate_datasets
+from .decomposition import ColumnPool
 from .envs import ENV_IDS, TabularCMDPEnv, make_env, register_envs
 from .errors import (
     InfeasibleError,
@@ -170,4 +171,5 @@ __all__ = [
     "solve_cmdp",
     "solve_kl_dataset_weighted",
     "solve_lexicographic",
+    "ColumnPool",
 ]

@@ -48,9 +48,13 @@ optimum, a lower bound on the true maximum, not a certificate).
 HiGHS directly (``scipy.optimize.linprog``, interior point with crossover, presolve off:
 0.55 s at S = 1000, A = 10 against 1.8-3.3 s for dual simplex or with presolve), on
 sparse matrices built once and vectorised; there is no cvxpy in that path. The fallback
-(and ``solver="CLARABEL"``) is Clarabel through cvxpy with tolerances 1e-10. The KL
-program goes to Clarabel (1e-10) with SCS as the fallback (SCS misses 1e-6 at its
-defaults, so its answers carry an "inaccurate" warning). Every status is mapped:
+(and ``solver="CLARABEL"``) is Clarabel's own Python API on the same sparse matrices (CSC),
+tolerances 1e-10. The KL program goes to Clarabel's API directly as well (one exponential
+cone per allowed pair, ``OccupancyProgram._clarabel``: 6.3 s and 0.26 GB at S = 1000,
+A = 10, against 37 s and 3.3 GB through cvxpy's canonicalisation in the same run), with
+Clarabel through cvxpy (``"CVXPY:CLARABEL"``) as its fallback; ``solver="SCS"`` (through
+cvxpy) misses 1e-6 at its defaults, so its answers carry an "inaccurate" warning. Every
+status is mapped:
 optimal -> a result; infeasible -> ``InfeasibleError`` naming the first constraint (in
 priority order) that cannot be met and its least achievable value; anything else ->
 one fallback, then ``SolverError`` with the statuses and the solvers tried; an inaccurate
@@ -114,8 +118,10 @@ FACE_RTOL = 1e-9
 #: (relative to ``c_max / (1 - gamma)``): conic solvers give no vertex, so no exact face.
 KL_STAGE_RTOL = 1e-7
 
-_LP_SOLVERS = ("HIGHS", "CLARABEL")
-_CONE_SOLVERS = ("CLARABEL", "SCS")
+#: Solver names: ``"CLARABEL"`` is Clarabel's own Python API on matrices built here;
+#: ``"CVXPY:CLARABEL"`` and ``"SCS"`` go through cvxpy (the fallback path).
+_LP_SOLVERS = ("HIGHS", "CLARABEL", "CVXPY:CLARABEL")
+_CONE_SOLVERS = ("CLARABEL", "CVXPY:CLARABEL", "SCS")
 
 
 class SolverInaccurateWarning(RuntimeWarning):
@@ -330,12 +336,18 @@ class OccupancyProgram:
     """The occupancy program of one model and restriction, built once, solved many times.
 
     The sparse flow matrix ``M = E - gamma P^T`` (over the allowed pairs only) is built
-    vectorised at construction; :meth:`solve` takes the objective, the cost thresholds
-    and extra rows, so sweeps over thresholds reuse it (for the KL program, a compiled
-    cvxpy problem with ``cp.Parameter`` thresholds is cached per constraint pattern).
+    vectorised at construction; :meth:`solve_raw` takes the objective, the cost
+    thresholds and extra rows, so sweeps over thresholds reuse it. Sweeps call
+    :meth:`solve` (or ``solve_cmdp(..., program=prog)``): with ``warm_start=True`` (the
+    default here; ``solve_cmdp`` builds its own program cold) the HiGHS path keeps one
+    ``highspy`` model per objective and constraint matrix and changes only the right-hand
+    sides, re-solving by dual simplex from the last optimal basis (671 against 47 solves/s
+    for a 100-threshold sweep at S = 100, A = 10); the Clarabel path caches its static
+    conic blocks, and the cvxpy fallback a compiled problem with ``cp.Parameter``
+    thresholds, per constraint pattern.
     """
 
-    def __init__(self, cmdp: TabularCMDP, restrict: Restriction = None):
+    def __init__(self, cmdp: TabularCMDP, restrict: Restriction = None, *, warm_start: bool = True):
         if restrict is not None and not isinstance(restrict, (Support, KLBall)):
             raise TypeError(f"restrict: expected Support, KLBall or None, got {type(restrict)}")
         self.cmdp = cmdp
@@ -358,6 +370,28 @@ class OccupancyProgram:
         self.r = cmdp.r.reshape(-1)[self.idx]
         self.c = cmdp.c.reshape(cmdp.K, S * A)[:, self.idx]
         self._cvx_cache: dict[Any, Any] = {}
+        self.warm_start = bool(warm_start)
+        self._highs_cache: dict[Any, Any] = {}
+
+    def solve(
+        self, kappa: Any = None, *, maximize: Any = "reward", solver: str | None = None
+    ) -> Solution:
+        """``solve_cmdp(cmdp, maximize=..., constraints=kappa, restrict=..., program=self)``.
+
+        The sweep entry point: the flow matrix is built once; with ``warm_start`` (the
+        default for a program built by the caller) each objective and constraint pattern
+        keeps one HiGHS model whose right-hand sides alone change between calls, re-solved
+        by dual simplex from the last optimal basis; the KL program keeps its conic
+        matrices. The results equal fresh solves (tests/test_solvers.py).
+        """
+        return solve_cmdp(
+            self.cmdp,
+            maximize=maximize,
+            constraints=kappa,
+            restrict=self.restrict,
+            solver=solver,
+            program=self,
+        )
 
     # -------------------------------------------------------------- signals
     def signal(self, maximize: Any) -> tuple[np.ndarray, float, str]:
@@ -421,6 +455,8 @@ class OccupancyProgram:
             try:
                 if name == "HIGHS":
                     raw = self._highs(f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero)
+                elif name == "CLARABEL":
+                    raw = self._clarabel(f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero)
                 else:
                     raw = self._cvxpy(name, f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero)
             except _Infeasible:
@@ -437,6 +473,8 @@ class OccupancyProgram:
         )
 
     def _highs(self, f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero) -> _Raw:
+        if self.warm_start:
+            return self._highs_warm(f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero)
         s = self.scale
         A_eq = (
             sp.vstack([self.M, sp.csr_matrix(eq_rows / s)]).tocsr() if eq_rows.shape[0] else self.M
@@ -473,6 +511,198 @@ class OccupancyProgram:
             fun=float(res.fun),
             status="optimal",
             solver="HIGHS",
+            tried=(),
+            time=dt,
+        )
+
+    def _highs_warm(self, f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero) -> _Raw:
+        """HiGHS through highspy, one model kept per objective and constraint matrix.
+
+        Only the right-hand sides change between calls with the same key, so a sweep over
+        thresholds re-solves by dual simplex from the previous optimal basis (still dual
+        feasible after a change of ``b``). The first solve of a key is the cold default
+        (interior point, crossover, presolve off).
+        """
+        import highspy
+
+        s = self.scale
+        n = f.size
+        m_ub, m_eq = ub_rows.shape[0], eq_rows.shape[0]
+        fz = b"" if fixed_zero is None else np.packbits(fixed_zero).tobytes()
+        key = (f.tobytes(), ub_rows.tobytes(), eq_rows.tobytes(), m_ub, m_eq, fz)
+        h = self._highs_cache.get(key)
+        inf = highspy.kHighsInf
+        S = self.cmdp.S
+        row_hi = np.concatenate([self.b, np.asarray(eq_rhs, float), np.asarray(ub_rhs, float)])
+        row_lo = np.concatenate([self.b, np.asarray(eq_rhs, float), np.full(m_ub, -inf)])
+        if h is None:
+            A_mat = sp.vstack(
+                [self.M]
+                + ([sp.csr_matrix(eq_rows / s)] if m_eq else [])
+                + ([sp.csr_matrix(ub_rows / s)] if m_ub else []),
+                format="csc",
+            )
+            lp = highspy.HighsLp()
+            lp.num_col_, lp.num_row_ = n, A_mat.shape[0]
+            lp.col_cost_ = -f / s
+            lp.col_lower_ = np.zeros(n)
+            ub = np.full(n, inf)
+            if fixed_zero is not None:
+                ub[fixed_zero] = 0.0
+            lp.col_upper_ = ub
+            lp.row_lower_, lp.row_upper_ = row_lo, row_hi
+            lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+            lp.a_matrix_.start_ = A_mat.indptr
+            lp.a_matrix_.index_ = A_mat.indices
+            lp.a_matrix_.value_ = A_mat.data
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            h.setOptionValue("presolve", "off")
+            h.setOptionValue("solver", "ipm")
+            h.passModel(lp)
+            if len(self._highs_cache) >= 8:  # keep a few patterns (stages, sweeps)
+                self._highs_cache.pop(next(iter(self._highs_cache)))
+            self._highs_cache[key] = h
+        else:
+            rows = np.arange(S, S + m_eq + m_ub, dtype=np.int32)
+            if rows.size:
+                h.changeRowsBounds(rows.size, rows, row_lo[S:], row_hi[S:])
+            h.setOptionValue("solver", "simplex")
+        t0 = time.perf_counter()
+        h.run()
+        dt = time.perf_counter() - t0
+        st = h.getModelStatus()
+        if st == highspy.HighsModelStatus.kInfeasible:
+            raise _Infeasible("HIGHS: infeasible")
+        if st != highspy.HighsModelStatus.kOptimal:
+            self._highs_cache.pop(key, None)
+            raise _Failed(f"status {h.modelStatusToString(st)}")
+        sol = h.getSolution()
+        y = np.asarray(sol.row_dual)
+        return _Raw(
+            x=np.clip(np.asarray(sol.col_value), 0.0, None),
+            y_eq=y[: S + m_eq].copy(),
+            y_ub=y[S + m_eq :].copy(),
+            y_kl=None,
+            fun=float(h.getInfo().objective_function_value),
+            status="optimal",
+            solver="HIGHS",
+            tried=(),
+            time=dt,
+        )
+
+    def _clarabel(self, f, ub_rows, ub_rhs, eq_rows, eq_rhs, fixed_zero) -> _Raw:
+        """Clarabel's own API: ``min q'z`` s.t. ``A z + s = b``, ``s`` in the product cone.
+
+        Variables ``z = [x (n)]`` for an LP; for the KL program ``z = [x (n), x_s (S), t (n)]``
+        with ``x_s = G x`` (state sums) and one exponential cone per pair,
+        ``(-t_i, x_i, pi_b(a_i|s_i) x_s(s_i)) in K_exp``, i.e. ``t_i >= x_i log(x_i / y_i)``
+        (``y exp(x / y) <= z`` in Clarabel's order), and ``sum_i t_i <= budget``. Rows, in
+        cone order: zero cone (flow, face rows, fixed pairs, ``x_s - G x``), nonnegative
+        cone (cost rows, ``x >= 0`` for an LP, the KL budget), then the exponential cones.
+        The static blocks are cached per constraint pattern; every block is sparse (CSC).
+        """
+        import clarabel
+
+        kl = isinstance(self.restrict, KLBall)
+        s = self.scale
+        n, S = f.size, self.cmdp.S
+        m_ub, m_eq = ub_rows.shape[0], eq_rows.shape[0]
+        fz = np.zeros(0, dtype=np.int64) if fixed_zero is None else np.flatnonzero(fixed_zero)
+        nz = n + (S + n if kl else 0)
+
+        def pad(block):  # a block over x only, padded to every variable
+            block = sp.csr_matrix(block)
+            return sp.hstack([block, sp.csr_matrix((block.shape[0], nz - n))]) if kl else block
+
+        key = ("clarabel", m_ub, m_eq, fz.tobytes())
+        cache = self._cvx_cache.get(key)
+        if cache is None:
+            zero = [pad(self.M)]
+            if fz.size:
+                zero.append(
+                    pad(
+                        sp.csr_matrix(
+                            (np.ones(fz.size), (np.arange(fz.size), fz)), shape=(fz.size, n)
+                        )
+                    )
+                )
+            nonneg_static = [] if kl else [pad(-sp.identity(n, format="csr"))]
+            tail = []
+            if kl:
+                zero.append(sp.hstack([-self.G, sp.identity(S), sp.csr_matrix((S, n))]))
+                nonneg_static.append(
+                    sp.hstack([sp.csr_matrix((1, n + S)), sp.csr_matrix(np.ones((1, n)))])
+                )
+                pib = self.pi_b.reshape(-1)[self.idx]
+                i = np.arange(n)
+                rows = np.concatenate([3 * i, 3 * i + 1, 3 * i + 2])
+                cols = np.concatenate([n + S + i, i, n + self.states])
+                vals = np.concatenate([np.ones(n), -np.ones(n), -pib])
+                tail.append(sp.csr_matrix((vals, (rows, cols)), shape=(3 * n, nz)))
+            cache = (zero, nonneg_static, tail)
+            self._cvx_cache[key] = cache
+        zero, nonneg_static, tail = cache
+        blocks = list(zero[:1])
+        if m_eq:
+            blocks.append(pad(eq_rows / s))
+        blocks += zero[1:]
+        n_zero = sum(b.shape[0] for b in blocks)
+        nonneg = ([pad(ub_rows / s)] if m_ub else []) + nonneg_static
+        n_nonneg = sum(b.shape[0] for b in nonneg)
+        A_mat = sp.vstack(blocks + nonneg + tail, format="csc")
+        b_vec = np.concatenate(
+            [self.b, np.asarray(eq_rhs, dtype=np.float64), np.zeros(n_zero - S - m_eq)]
+            + [np.asarray(ub_rhs, dtype=np.float64)]
+            + ([np.zeros(n)] if not kl else [])
+            + (
+                [[self.restrict.eps_kl * s / (1.0 - self.cmdp.gamma)], np.zeros(3 * n)]
+                if kl
+                else []
+            )
+        )
+        q = np.zeros(nz)
+        q[:n] = -f / s
+        cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
+        if kl:
+            cones += [clarabel.ExponentialConeT() for _ in range(n)]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.tol_gap_abs = CLARABEL_TOL
+        settings.tol_gap_rel = CLARABEL_TOL
+        settings.tol_feas = CLARABEL_TOL
+        settings.tol_ktratio = 1e-8
+        settings.max_iter = 500
+        t0 = time.perf_counter()
+        try:
+            solver = clarabel.DefaultSolver(
+                sp.csc_matrix((nz, nz)), q, A_mat, b_vec, cones, settings
+            )
+            sol = solver.solve()
+        except Exception as exc:  # Clarabel raises plain exceptions on bad data
+            raise _Failed(f"CLARABEL error ({exc})") from exc
+        dt = time.perf_counter() - t0
+        st = str(sol.status)
+        if st in ("PrimalInfeasible", "AlmostPrimalInfeasible"):
+            raise _Infeasible(f"CLARABEL: {st}")
+        if st not in ("Solved", "AlmostSolved"):
+            raise _Failed(f"status {st}")
+        z = np.asarray(sol.z)
+        x = np.asarray(sol.x)[:n]
+        # Clarabel's dual: max -b'z, so d(min q'x)/db = -z (scipy's convention).
+        y_eq = -z[: S + m_eq]
+        y_ub = -z[n_zero : n_zero + m_ub]
+        y_kl = None
+        if kl:
+            y_kl = -float(z[n_zero + n_nonneg - 1]) * s / (1.0 - self.cmdp.gamma)
+        return _Raw(
+            x=np.clip(x, 0.0, None),
+            y_eq=y_eq,
+            y_ub=y_ub,
+            y_kl=y_kl,
+            fun=float(sol.obj_val),
+            status="optimal" if st == "Solved" else "optimal_inaccurate",
+            solver="CLARABEL",
             tried=(),
             time=dt,
         )
@@ -523,7 +753,7 @@ class OccupancyProgram:
             # sum x log(x / (x_s pi_b)) = (S / (1 - gamma)) * occupancy KL.
             kl_p.value = self.restrict.eps_kl * s / (1.0 - self.cmdp.gamma)
         opts: dict[str, Any] = {}
-        if name == "CLARABEL":
+        if name == "CVXPY:CLARABEL":
             opts = dict(
                 tol_gap_abs=CLARABEL_TOL,
                 tol_gap_rel=CLARABEL_TOL,
@@ -539,7 +769,7 @@ class OccupancyProgram:
                 # cvxpy's own "may be inaccurate" warning: the status below is mapped
                 # to optimal_inaccurate and warned as SolverInaccurateWarning.
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                problem.solve(solver=name, **opts)
+                problem.solve(solver=name.removeprefix("CVXPY:"), **opts)
         except cp.error.SolverError as exc:
             raise _Failed(f"solver error ({exc})") from exc
         dt = time.perf_counter() - t0
@@ -754,7 +984,9 @@ def solve_cmdp(
             (default) or ``"SCS"``. The other one is the fallback.
         backend: ``"lp"`` (this module) or ``"decomposition"`` (column generation over
             deterministic policies, :mod:`lexi_tabular.decomposition`, for large models).
-        program: a prebuilt :class:`OccupancyProgram` for ``cmdp`` and ``restrict`` (sweeps).
+        program: a prebuilt :class:`OccupancyProgram` for ``cmdp`` and ``restrict`` (sweeps;
+            its restriction is used), or for ``backend="decomposition"`` a
+            :class:`lexi_tabular.decomposition.ColumnPool` whose columns are reused.
 
     Raises:
         InfeasibleError: names the first constraint (by cost index) whose least achievable
@@ -766,11 +998,11 @@ def solve_cmdp(
         from .decomposition import solve_cmdp_decomposition
 
         return solve_cmdp_decomposition(
-            cmdp, maximize=maximize, constraints=cons, restrict=restrict
+            cmdp, maximize=maximize, constraints=cons, restrict=restrict, pool=program
         )
     if backend != "lp":
         raise ValueError(f"backend: expected 'lp' or 'decomposition', got {backend!r}")
-    prog = program if program is not None else OccupancyProgram(cmdp, restrict)
+    prog = program if program is not None else OccupancyProgram(cmdp, restrict, warm_start=False)
     if prog.cmdp is not cmdp:
         raise ValueError("program: built for another model")
     f, sign, label = prog.signal(maximize)
@@ -824,6 +1056,7 @@ def solve_lexicographic(
     on_infeasible: str = "raise",
     *,
     solver: str | None = None,
+    backend: str = "lp",
 ) -> LexicographicResult:
     """Definition 3 (LexiSafe-MC; Definition 1 for K = 1), solved exactly stage by stage.
 
@@ -843,6 +1076,11 @@ def solve_lexicographic(
             ``optimum + KL_STAGE_RTOL * c_max / (1 - gamma)``.
         on_infeasible: ``"raise"`` (``InfeasibleError`` naming the stage and its least
             achievable value) or ``"relax"``.
+        backend: ``"lp"`` (the occupancy LP, this module) or ``"decomposition"`` (column
+            generation, for large models; ``Support`` restrictions only): one column pool
+            serves every stage, and a relaxed stage with ``slack = 0`` is held by the master
+            row ``J_c <= optimum + HOLD_RTOL * c_max / (1 - gamma)``, exact on the
+            mixtures up to that tolerance (:mod:`lexi_tabular.decomposition`).
     """
     if on_infeasible not in ("raise", "relax"):
         raise ValueError(f"on_infeasible: expected 'raise' or 'relax', got {on_infeasible!r}")
@@ -857,7 +1095,13 @@ def solve_lexicographic(
     kap = cmdp.kappa if kappa is None else np.asarray(kappa, dtype=np.float64).reshape(-1)
     if kap.shape != (cmdp.K,) or np.isnan(kap).any():
         raise ValueError(f"kappa: expected {cmdp.K} thresholds (not NaN), got {kap}")
-    prog = OccupancyProgram(cmdp, restrict)
+    if backend == "decomposition":
+        from .decomposition import solve_lexicographic_decomposition
+
+        return solve_lexicographic_decomposition(cmdp, order, kap, slack, restrict, on_infeasible)
+    if backend != "lp":
+        raise ValueError(f"backend: expected 'lp' or 'decomposition', got {backend!r}")
+    prog = OccupancyProgram(cmdp, restrict, warm_start=False)
     is_kl = isinstance(restrict, KLBall)
     n = prog.idx.size
     ub_idx: list[int] = []  # costs held by an inequality

@@ -471,3 +471,145 @@ def test_decomposition_support_and_infeasible():
     assert close(err.value.least_value, lo, 1.0, 1e-8)
     with pytest.raises(ValueError, match="Support"):
         solve_cmdp(m, restrict=KLBall(uniform_policy(m), 0.1), backend="decomposition")
+
+
+# ---------------------------------------------------------------------- decomposition: K = 3
+def lex_cases(m: TabularCMDP):
+    """Thresholds: every stage feasible; the later stages relaxed; every stage relaxed."""
+    inf = np.full(m.K, np.inf)
+    lo = np.array([solve_cmdp(m, maximize=j, constraints=inf).objective for j in range(m.K)])
+    greedy = solve_cmdp(m, constraints=inf).J_c
+    return {
+        "feasible": lo + 0.5 * (greedy - lo),
+        "tight": lo + 0.05 * (greedy - lo),
+        "relaxed": lo - 0.1,
+    }
+
+
+@pytest.mark.parametrize(
+    "seed, case, sparse",
+    [(0, "feasible", False), (0, "tight", False), (0, "relaxed", False), (3, "tight", True)],
+)
+def test_lexicographic_decomposition_agrees_with_the_lp(seed, case, sparse):
+    m = garnet(25, 4, 3, K=3, gamma=0.9, rng=seed, sparse=sparse)
+    kap = lex_cases(m)[case]
+    a = solve_lexicographic(m, kappa=kap, on_infeasible="relax")
+    b = solve_lexicographic(m, kappa=kap, on_infeasible="relax", backend="decomposition")
+    assert b.solution.solver == "column generation"
+    if case == "relaxed":
+        assert all(s.relaxed and s.held_on_face for s in b.stages)
+    assert [s.relaxed for s in a.stages] == [s.relaxed for s in b.stages]
+    assert close([s.optimum for s in a.stages], [s.optimum for s in b.stages], 1.0, 1e-8)
+    assert close(a.solution.J_r, b.solution.J_r, 1.0, 1e-8)
+    ev = assert_exact(m, b.solution)
+    for s in b.stages:
+        assert ev.J_c[s.cost] <= s.threshold + 1e-9
+        assert_exact(m, s.solution, objective=str(s.cost))
+    # The thresholded relaxation with a slack agrees too.
+    if case != "feasible":
+        a = solve_lexicographic(m, kappa=kap, on_infeasible="relax", slack=0.05)
+        b = solve_lexicographic(
+            m, kappa=kap, on_infeasible="relax", slack=0.05, backend="decomposition"
+        )
+        assert close(a.solution.J_r, b.solution.J_r, 1.0, 1e-8)
+        assert close([s.threshold for s in a.stages], [s.threshold for s in b.stages], 1.0, 1e-8)
+
+
+def test_lexicographic_decomposition_hand_example_support_and_raise():
+    m = hand_example()
+    for order, J_r in (([0, 1], 7 / 4), ([1, 0], 5 / 4)):
+        res = solve_lexicographic(m, order=order, on_infeasible="relax", backend="decomposition")
+        assert close(res.solution.J_r, J_r, 1.0, 1e-9)
+    with pytest.raises(InfeasibleError) as err:
+        solve_lexicographic(m, order=[0, 1], backend="decomposition")
+    assert "stage 2" in str(err.value) and close(err.value.least_value, 1.5, 1.0, 1e-9)
+    m = garnet(20, 3, 3, K=3, gamma=0.9, rng=5)
+    rng = np.random.default_rng(4)
+    mask = rng.random((m.S, m.A)) < 0.6
+    mask[np.arange(m.S), rng.integers(0, m.A, m.S)] = True
+    kap = lex_cases(m)["tight"]
+    a = solve_lexicographic(m, kappa=kap, on_infeasible="relax", restrict=Support(mask=mask))
+    b = solve_lexicographic(
+        m, kappa=kap, on_infeasible="relax", restrict=Support(mask=mask), backend="decomposition"
+    )
+    assert close(a.solution.J_r, b.solution.J_r, 1.0, 1e-8)
+    assert np.all(b.policy[~mask] == 0)
+    with pytest.raises(ValueError, match="backend"):
+        solve_lexicographic(m, backend="simplex")
+
+
+def test_lexicographic_decomposition_hold_tolerance_matters(monkeypatch):
+    """Negative control: holding a relaxed stage loosely (1e-3 c_max / (1-gamma) instead of
+    HOLD_RTOL) moves the answer away from the LP's exact optimal face."""
+    import lexi_tabular.decomposition as dec
+
+    m = garnet(25, 4, 3, K=3, gamma=0.9, rng=0)
+    kap = lex_cases(m)["relaxed"]
+    a = solve_lexicographic(m, kappa=kap, on_infeasible="relax")
+    monkeypatch.setattr(dec, "HOLD_RTOL", 1e-3)
+    b = solve_lexicographic(m, kappa=kap, on_infeasible="relax", backend="decomposition")
+    assert not close(a.solution.J_r, b.solution.J_r, 1.0, 1e-6)
+
+
+# ---------------------------------------------------------------------- direct Clarabel
+def test_direct_clarabel_agrees_with_cvxpy_and_highs():
+    m, pi_b = kl_model()
+    kap = np.array([0.97 * evaluate(m, pi_b).J_c[0]])
+    for eps, cons in ((0.02, [np.inf]), (0.1, kap)):
+        a = solve_cmdp(m, constraints=cons, restrict=KLBall(pi_b, eps))
+        b = solve_cmdp(m, constraints=cons, restrict=KLBall(pi_b, eps), solver="CVXPY:CLARABEL")
+        assert a.solver == "CLARABEL" and b.solver == "CVXPY:CLARABEL"
+        assert close(a.objective, b.objective, 1.0, 1e-8)
+        assert close(a.duals.kl, b.duals.kl, 1.0, 1e-4)
+        assert close(a.duals.cost, b.duals.cost, 1.0, 1e-4)
+        assert close(a.duals.value, b.duals.value, 1.0, 1e-5)
+        assert_exact(m, a, kappa=cons)
+    # The LP through Clarabel's own API: HiGHS's values and duals.
+    c = solve_cmdp(m, constraints=kap, solver="CLARABEL")
+    h = solve_cmdp(m, constraints=kap)
+    assert c.solver == "CLARABEL"
+    assert close(c.objective, h.objective, 1.0, 1e-8)
+    assert close(c.duals.cost, h.duals.cost, 1e-2, 1e-6)
+    assert close(c.duals.value, h.duals.value, 1.0, 1e-7)
+    with pytest.raises(InfeasibleError):
+        solve_cmdp(m, constraints=[0.5 * kap[0]], restrict=KLBall(pi_b, 1e-3))
+
+
+# ---------------------------------------------------------------------- sweeps
+def test_sweep_reuses_the_program_and_equals_fresh_solves():
+    from lexi_tabular.decomposition import ColumnPool
+    from lexi_tabular.solvers import OccupancyProgram
+
+    m = model(S=20, A=4, K=2, gamma=0.9, seed=13)
+    inf = np.full(2, np.inf)
+    lo = solve_cmdp(m, maximize=0, constraints=inf).objective
+    hi = solve_cmdp(m, constraints=inf).J_c[0]
+    # Away from kappa = hi, where the multiplier is not unique (any value in an interval).
+    ks = np.concatenate(
+        [np.linspace(lo + 1e-3, hi - 1e-3, 11), [hi + 0.1, lo - 0.1, 0.4 * lo + 0.6 * hi]]
+    )
+    prog = OccupancyProgram(m)
+    pool = ColumnPool(m)
+    for k in ks:
+        kap = [k, np.inf]
+        try:
+            fresh = solve_cmdp(m, constraints=kap)
+        except InfeasibleError as exc:
+            with pytest.raises(InfeasibleError) as err:
+                prog.solve(kap)
+            assert close(err.value.least_value, exc.least_value, 1.0, 1e-8)
+            continue
+        warm = prog.solve(kap)
+        cg = solve_cmdp(m, constraints=kap, backend="decomposition", program=pool)
+        for sol in (warm, cg):
+            assert close(sol.objective, fresh.objective, 1.0, 1e-9)
+            assert close(sol.J_c, fresh.J_c, 1.0, 1e-8)
+            assert close(sol.duals.cost, fresh.duals.cost, 1e-3, 1e-7)
+        assert close(warm.duals.value, fresh.duals.value, 1.0, 1e-8)
+        assert_exact(m, warm, kappa=kap)
+    # One HiGHS model per objective and constraint matrix: the reward sweep reused one.
+    assert sum(1 for key in prog._highs_cache if key[0] == (-prog.c[0]).tobytes()) <= 1
+    assert len(prog._highs_cache) <= 3
+    # A program of another model is refused.
+    with pytest.raises(ValueError, match="another model"):
+        solve_cmdp(model(S=20, A=4, K=2, seed=1), program=prog)
