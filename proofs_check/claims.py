@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import alg, steps
+from .checks import alg, lexi, steps
 from .checks.common import (
     VERDICTS,
     Measurement,
@@ -67,7 +67,10 @@ def _loss_signs() -> Measurement:
     rows = {}
     for key in alg.PRINTED:
         res = adversarial_search(
-            alg.loss_setting(key=key), alg.gap_wrong_direction, max_examples=search_budget(1.0)
+            alg.loss_setting(key=key),
+            alg.gap_wrong_direction,
+            max_examples=search_budget(1.0),
+            key=f"alg.loss_signs:{key}",
         )
         rows[key] = "wrong direction found" if res.violated else "intended direction held"
     wrong = [k for k, v in rows.items() if v.startswith("wrong")]
@@ -79,7 +82,10 @@ def _loss_signs() -> Measurement:
 
         k0 = wrong[0]
         res = adversarial_search(
-            alg.loss_setting(key=k0), alg.gap_wrong_direction, max_examples=search_budget(1.0)
+            alg.loss_setting(key=k0),
+            alg.gap_wrong_direction,
+            max_examples=search_budget(1.0),
+            key=f"alg.loss_signs:{k0}",
         )
         path = COUNTEREXAMPLE_DIR / "alg.loss_signs.json"
         if _write_allowed(path):
@@ -590,13 +596,35 @@ CLAIMS: tuple[Claim, ...] = (
         "the algorithms converge to the optimum of Definitions 1 / 3 restricted to the "
         "behaviour support",
         "algorithm behaviour",
-        "not run yet",
-        "inconclusive",
-        _inconclusive(
-            "run lexi_tabular.algorithms.lexisafe_tabular (closed form and "
-            "gradient steps, printed and intended variants, xi in {0.7, ->1}, beta "
-            "in {1, ->inf}) on garnets to convergence and compare J_r, J_c with "
-            "solve_lexicographic(restrict=Support(pi_b))"
+        "bias at infinite data: the exact limit of lexisafe_tabular on the true model "
+        "(variant intended; printed closed-form SC has no argmax, printed MC closed form = "
+        "intended) with the paper's hyperparameters xi = 0.7, beta = 1 and lambda estimate "
+        "(dataset_value), closed-form and small-step gradient schedules, vs "
+        "solve_lexicographic(restrict=Support(pi_b), on_infeasible='relax'); 12 garnets "
+        "S=8, A=3, gamma=0.9, K=1 and 2, kappa binding / slack / unreachable; rule: holds iff "
+        "|J_r gap| <= 1e-3 r_max/(1-gamma) and violation <= 1e-3 c_max/(1-gamma) everywhere",
+        "refuted",
+        lambda: lexi.measure_fixed_point(
+            "alg.fixed_point", "paper", ("dataset_value",), ("closed_form", "gradient")
+        ),
+        condition="holds (on these instances) only in the limit regime with closed-form "
+        "extraction and a closed-loop lambda (alg.fixed_point.limit); with the paper's "
+        "lambda estimate lambda_inf is 0 or inf by the sign of a data constant",
+    ),
+    Claim(
+        "alg.fixed_point.limit",
+        "alg:lexisafe_multi_single_theta_clean",
+        "Algorithms 1, 2",
+        "the same in the limit regime xi_r -> 1, xi_c -> 0, beta -> inf, closed-form "
+        "extraction, lambda from the exact J_c of the trained policy (closed loop)",
+        "algorithm behaviour",
+        "xi = 0.999, xi_c = 0.001, beta_r = beta_c = 100, closed form, "
+        "cost_estimate='policy_exact' (K = 1: lambda_inf by bisection of J_c(pi_lambda) = "
+        "kappa), the 6 K = 1 garnets of alg.fixed_point; the paper's lambda estimate and the "
+        "gradient schedule are reported in alg.fixed_point's regime only",
+        "holds",
+        lambda: lexi.measure_fixed_point(
+            "alg.fixed_point.limit", "limit", ("policy_exact",), ("closed_form",)
         ),
     ),
     Claim(
@@ -605,13 +633,15 @@ CLAIMS: tuple[Claim, ...] = (
         "Figure fig:lexi_multi_cost",
         "each phase's cost is met before the next phase moves",
         "algorithm behaviour",
-        "not run yet",
-        "inconclusive",
-        _inconclusive(
-            "from lexisafe_tabular(...).history['J_c'] (K >= 2, gradient steps): "
-            "first iteration each J_cj <= kappa_j, and whether J_c(j+1) or J_r "
-            "moves before it"
-        ),
+        "exact trajectories of lexisafe_tabular (gradient steps on tabular logits from "
+        "log pi_b, lr 1, nu_lam = 1/3, xi = 0.7, beta = 1, 300 iterations), interleaved "
+        "(Algorithms as printed) and sequential (phase j runs costs 0..j alone until "
+        "J_cj <= kappa_j) schedules, intended and printed, both lambda estimates; 3 garnets "
+        "(K = 2, 2, 1) with kappa between J_c(pi_b) and each phase's own limit; rule: holds "
+        "iff every phase meets kappa in order and the next objective has made <= 10% of "
+        "its total improvement by then",
+        "refuted",
+        lexi.measure_phase_order,
     ),
     Claim(
         "alg.no_safety_drift",
@@ -620,12 +650,24 @@ CLAIMS: tuple[Claim, ...] = (
         "once the safety phase "
         "has converged the cost stays within its threshold for the rest of training",
         "algorithm behaviour",
-        "not run yet",
-        "inconclusive",
-        _inconclusive(
-            "from lexisafe_tabular history: after the first t with J_c <= kappa "
-            "for 10 iterations, max_t' J_c(t') - kappa over the rest"
-        ),
+        "the interleaved trajectories of alg.phase_order (both variants, dataset_value and "
+        "policy_exact lambda); converged = J_cj <= kappa_j for 10 iterations in a row; rule: "
+        "refuted iff a later J_cj > kappa_j + 1e-6 c_max/(1-gamma)",
+        "refuted",
+        lambda: lexi.measure_no_safety_drift("alg.no_safety_drift"),
+        condition="no drift was seen with the intended losses (alg.no_safety_drift.intended); "
+        "the printed losses drift",
+    ),
+    Claim(
+        "alg.no_safety_drift.intended",
+        "alg:algorithm",
+        "contribution (1)",
+        "the same with the intended (sign-corrected) losses",
+        "algorithm behaviour",
+        "as alg.no_safety_drift, variant intended only (3 garnets x 2 lambda estimates: a "
+        "small search)",
+        "holds",
+        lambda: lexi.measure_no_safety_drift("alg.no_safety_drift.intended", ("intended",)),
     ),
     # ---------------------------------------------------------------- negative controls
     Claim(

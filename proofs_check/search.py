@@ -2,16 +2,29 @@
 
 A check supplies a strategy of examples and a function ``gap(example, backend) -> (lhs, rhs)``
 for a claim ``lhs <= rhs``. :func:`adversarial_search` runs ``hypothesis.find`` for an
-example with ``lhs > rhs + tol * (1 + |lhs| + |rhs|)`` under the loaded hypothesis profile
-(``ci``: derandomized, so the same examples and the same verdict every run), recording the
-worst relative gap over every example tried. A found example is shrunk by hypothesis to a
-minimal one.
+example with ``lhs > rhs + tol * (1 + |lhs| + |rhs|)`` under the project's hypothesis
+profile, recording the worst relative gap over every example tried. A found example is
+shrunk by hypothesis to a minimal one.
+
+Determinism. The profile is chosen by ``LEXISAFE_PROFILE`` (or ``HYPOTHESIS_PROFILE``),
+default ``ci``, whether or not pytest's root ``conftest.py`` registered it (``python -m
+proofs_check`` does not load it; :func:`profile` builds the same settings either way). Under a
+derandomized profile every search is given its own fixed seed, ``sha256(key)``, with ``key``
+the claim id (``find(random=Random(seed))``, which decorates hypothesis's inner test with
+``@seed``): hypothesis's own derandomization hashes the source of the test function, which
+for ``find`` is one shared inner function. So the examples tried, the counts and the worst
+gaps are the same in every process, whatever ``PYTHONHASHSEED``. ``thorough`` stays
+randomized.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import math
-from collections.abc import Callable
+import os
+import random as _random
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +33,15 @@ from hypothesis.errors import NoSuchExample, Unsatisfiable
 
 from .exact import FLOAT
 
-__all__ = ["SearchResult", "adversarial_search", "search_budget", "TOL"]
+__all__ = [
+    "SearchResult",
+    "adversarial_search",
+    "search_budget",
+    "TOL",
+    "PROFILE",
+    "profile",
+    "stable_seed",
+]
 
 #: Relative tolerance of a float64 violation (far above the ~1e-13 error of exact solves).
 TOL = 1e-9
@@ -42,9 +63,68 @@ class SearchResult:
         return self.counterexample is not None
 
 
+#: The hypothesis profile the ledger runs under (the root conftest reads the same variables).
+PROFILE = os.environ.get("LEXISAFE_PROFILE", os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+#: The profiles of the root ``conftest.py`` (``test_determinism.py`` checks that they agree).
+_FALLBACK = {
+    "ci": dict(derandomize=True, database=None, deadline=None, print_blob=True, max_examples=60),
+    "thorough": dict(derandomize=False, deadline=None, print_blob=True, max_examples=2000),
+}
+
+
+def profile() -> settings:
+    """The settings of profile :data:`PROFILE`: the project's ``ci`` / ``thorough`` as the
+    root conftest defines them (built here, since hypothesis ships a built-in ``ci`` profile
+    of its own that ``python -m proofs_check`` would otherwise get), else a registered one."""
+    if PROFILE in _FALLBACK:
+        return settings(
+            suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+            **_FALLBACK[PROFILE],
+        )
+    return settings.get_profile(PROFILE)
+
+
+def stable_seed(key: str) -> int:
+    """A 64-bit seed from ``key``, the same in every process (``hash()`` is salted)."""
+    return int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "big")
+
+
+_PRIVATE_CACHE: dict = {}
+
+
+@contextlib.contextmanager
+def _no_local_constants() -> Iterator[None]:
+    """Run hypothesis without the local-module constants pool (module doc).
+
+    Uses hypothesis internals (``hypothesis.internal.conjecture.providers``); if they are not
+    there (another version), nothing is patched and ``test_determinism.py`` says whether the
+    ledger is still the same across processes."""
+    try:
+        from hypothesis.internal.conjecture import providers as pv
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    if not hasattr(pv, "_get_local_constants") or not hasattr(pv, "CONSTANTS_CACHE"):
+        yield  # pragma: no cover
+        return
+    empty = pv.Constants(
+        integers=pv.SortedSet(),
+        floats=pv.SortedSet(key=pv.float_to_int),
+        bytes=pv.SortedSet(),
+        strings=pv.SortedSet(),
+    )
+    saved = pv._get_local_constants, pv.CONSTANTS_CACHE
+    pv._get_local_constants, pv.CONSTANTS_CACHE = (lambda: empty), _PRIVATE_CACHE
+    try:
+        yield
+    finally:
+        pv._get_local_constants, pv.CONSTANTS_CACHE = saved
+
+
 def search_budget(factor: float = 1.0) -> int:
-    """Examples per search: the loaded profile's ``max_examples`` times ``factor``."""
-    return max(10, int(settings.default.max_examples * factor))
+    """Examples per search: the profile's ``max_examples`` times ``factor``."""
+    return max(10, int(profile().max_examples * factor))
 
 
 def _rel(lhs: float, rhs: float) -> float:
@@ -57,8 +137,12 @@ def adversarial_search(
     *,
     max_examples: int | None = None,
     tol: float = TOL,
+    key: str | None = None,
 ) -> SearchResult:
-    """Search ``strategy`` for an example violating ``lhs <= rhs``; shrink it if found."""
+    """Search ``strategy`` for an example violating ``lhs <= rhs``; shrink it if found.
+
+    ``key`` (default: the gap's qualified name and the strategy's repr) fixes the seed of
+    the search under a derandomized profile (module doc)."""
     n = search_budget() if max_examples is None else max_examples
     seen = {"n": 0, "worst": -math.inf}
 
@@ -70,8 +154,9 @@ def adversarial_search(
         seen["worst"] = max(seen["worst"], rel)
         return rel > tol
 
+    base = profile()
     s = settings(
-        settings.default,
+        base,
         max_examples=n,
         database=None,
         deadline=None,
@@ -79,7 +164,11 @@ def adversarial_search(
         suppress_health_check=list(HealthCheck),
     )
     try:
-        ex = find(strategy, violated, settings=s)
+        if key is None:
+            key = f"{gap.__module__}.{gap.__qualname__}|{strategy!r}"
+        rnd = _random.Random(stable_seed(key)) if base.derandomize else None
+        with _no_local_constants() if base.derandomize else contextlib.nullcontext():
+            ex = find(strategy, violated, settings=s, random=rnd)
     except (NoSuchExample, Unsatisfiable):
         return SearchResult(seen["n"], seen["worst"], None)
     lhs, rhs = gap(ex, FLOAT)

@@ -10,6 +10,7 @@ import pytest
 
 import proofs_check.claims  # noqa: F401  (registers every gap)
 from proofs_check.checks.common import GAPS
+from proofs_check.checks.lexi import FLOAT_RECHECKS
 from proofs_check.exact import FLOAT, RATIONAL, load_counterexample
 
 FILES = sorted((Path(__file__).parent / "counterexamples").glob("*.json"))
@@ -22,6 +23,17 @@ def test_there_are_counterexamples():
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
 def test_counterexample_rechecks_exactly(path):
     cid = path.stem
+    ex, meta = load_counterexample(cid)
+    if meta.get("recheck") == "float":
+        # algorithm-behaviour claims (LPs, expectiles, trajectories): re-run in float64
+        recheck = next(f for k, f in FLOAT_RECHECKS.items() if cid.startswith(k))
+        lhs, rhs = recheck(ex, meta)
+        assert lhs > rhs, f"{cid}: no longer violated ({lhs} <= {rhs})"
+        if "gap" in meta:
+            assert lhs == pytest.approx(max(meta["gap"], meta["viol"]), rel=1e-6, abs=1e-9)
+        if "drift" in meta:
+            assert lhs == pytest.approx(meta["drift"], rel=1e-6, abs=1e-9)
+        return
     ex, meta = load_counterexample(cid, exact=True)
     lhs, rhs = GAPS[cid](ex, RATIONAL)
     assert isinstance(lhs, Fraction) or isinstance(rhs, Fraction), "not exact arithmetic"

@@ -175,7 +175,7 @@ def inequality_check(
     register_gap(claim_id, gap)
 
     def check() -> Measurement:
-        res = adversarial_search(strategy, gap, max_examples=search_budget(budget))
+        res = adversarial_search(strategy, gap, max_examples=search_budget(budget), key=claim_id)
         if not res.violated:
             return Measurement(
                 "holds",
