@@ -197,6 +197,33 @@ def _rate_plan(quantity: str, exponent: str) -> str:
     )
 
 
+def _rate(claim_id: str, regime: str = "headline") -> Callable[[], Measurement]:
+    """A rate claim measured by ``proofs_check.rates`` (issue 7): ``regime="headline"`` is the
+    limit regime (the quantity as stated, estimation error only); ``"paper"`` the estimation
+    error of the paper's algorithm (xi = 0.7, beta = 1, on the empirical model)."""
+
+    def check() -> Measurement:
+        from .rates import measured
+
+        res = measured(claim_id)
+        if regime == "headline":
+            verdict = res["verdict"]
+            figure = f"{res['regime']}: {res['figure']}"
+        else:
+            verdict = res["paper_regime_verdict"]
+            paper = [c for c in res["components"] if c["role"] == "paper_estimation"]
+            bad = [c for c in paper if c["verdict"] != "consistent"] or paper
+            figure = f"{res['paper_regime']}: " + "; ".join(
+                f"{c['name']} {c['knob']}: exponent {c['slope']:.3g} "
+                f"[{c['ci'][0]:.3g}, {c['ci'][1]:.3g}] vs {c['claimed']:g} -> {c['verdict']}"
+                for c in bad[:3]
+            )
+        details = {"plot": res.get("plot"), "csv": res.get("csv"), "regime": regime}
+        return Measurement(verdict, figure, res["evidence"], details)
+
+    return check
+
+
 CLAIMS: tuple[Claim, ...] = (
     Claim(
         "lemma1.contraction",
@@ -271,13 +298,8 @@ CLAIMS: tuple[Claim, ...] = (
         "O(nu_m sqrt(C)/(1-gamma) sqrt((VCdim + log 1/rho)/|D|))",
         "asymptotic rate",
         "issue 7",
-        "inconclusive",
-        _inconclusive(
-            _rate_plan(
-                "sup_{s,a} and d^pi-weighted |Q^pi - Q_hat|",
-                "-1/2 in |D|, +1/2 in C, -1 in (1-gamma)",
-            )
-        ),
+        "inconsistent",
+        _rate("lemma1.statement"),
         plan="see check; note the sup over all (s,a) includes pairs no data reaches",
     ),
     Claim(
@@ -462,12 +484,8 @@ CLAIMS: tuple[Claim, ...] = (
         "sqrt|D|))",
         "asymptotic rate",
         "issue 7",
-        "inconclusive",
-        _inconclusive(
-            _rate_plan(
-                "max(0, J_c(pi_safe) - kappa)", "-1/2 in |D|, +1/2 in C_safe, -2 in (1-gamma)"
-            )
-        ),
+        "consistent",
+        _rate("thm1.statement"),
     ),
     Claim(
         "thm2.factor2",
@@ -503,13 +521,8 @@ CLAIMS: tuple[Claim, ...] = (
         "O(r_m sqrt(C_perf) sqrt(d_theta L log d_theta + log 1/rho)/((1-gamma)^2 sqrt|D|))",
         "asymptotic rate",
         "issue 7",
-        "inconclusive",
-        _inconclusive(
-            _rate_plan(
-                "J_r(pi*) - J_r(pi_perf) against solve_lexicographic",
-                "-1/2 in |D|, +1/2 in C_perf, -2 in (1-gamma)",
-            )
-        ),
+        "consistent",
+        _rate("thm2.statement"),
     ),
     Claim(
         "thm3.inversion",
@@ -535,8 +548,8 @@ CLAIMS: tuple[Claim, ...] = (
         "N = O~(T^4/eps^2 max{c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L})",
         "asymptotic rate",
         "issue 7",
-        "inconclusive",
-        _inconclusive(_rate_plan("the |D| needed to reach accuracy eps", "-2 in eps, +4 in T")),
+        "consistent",
+        _rate("thm3.sample_complexity"),
     ),
     Claim(
         "cor1.k_scaling",
@@ -545,13 +558,8 @@ CLAIMS: tuple[Claim, ...] = (
         "N = O~(T^4/eps^2 max{K c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L}): linear in K",
         "asymptotic rate",
         "issue 7",
-        "inconclusive",
-        _inconclusive(
-            "issue 7: K = 1..>=4 on one family, the |D| needed for accuracy eps "
-            "in every phase; slope in K vs 1 (a union bound over K-1 phases sharing "
-            "D predicts log K); note 'reduces to single cost when K=1' is off by "
-            "one (K-1 cost phases)"
-        ),
+        "inconsistent",
+        _rate("cor1.k_scaling"),
     ),
     Claim(
         "def1.cmdp_as_lexicographic",
@@ -738,6 +746,61 @@ CLAIMS: tuple[Claim, ...] = (
             what="|lhs - rhs| <= 0",
         ),
     ),
+)
+
+# The rate claims in the paper's own regime (issue 7), and the controls of the rate machinery.
+_PAPER_REGIME_EXPECTED = {
+    "lemma1.statement": "inconsistent",
+    "thm1.statement": "consistent",
+    "thm2.statement": "inconsistent",
+    "thm3.sample_complexity": "inconclusive",
+    "cor1.k_scaling": "consistent",
+}
+_PAPER_REGIME = (
+    "paper's hyperparameters (tabular IQL xi = 0.7, beta = 1) on the empirical model vs the "
+    "same algorithm on the true model: estimation error only (the bias at infinite data is "
+    "reported in the evidence, not fitted)"
+)
+CLAIMS = (
+    CLAIMS
+    + tuple(
+        Claim(
+            f"{c.id}.paper_regime",
+            c.label,
+            c.location,
+            c.statement,
+            c.kind,
+            _PAPER_REGIME,
+            _PAPER_REGIME_EXPECTED[c.id],
+            _rate(c.id, "paper"),
+        )
+        for c in CLAIMS
+        if c.id in _PAPER_REGIME_EXPECTED
+    )
+    + (
+        Claim(
+            "control.rate_true_exponent",
+            "control",
+            "issue 7, negative controls",
+            "a synthetic error |Z| |D|^(-1/2) (Z standard normal) decays like |D|^(-1/2), "
+            "and the |D| needed for accuracy eps grows like eps^(-2)",
+            "asymptotic rate",
+            "synthetic, the rate machinery of proofs_check.rates",
+            "consistent",
+            _rate("control.rate_true_exponent"),
+        ),
+        Claim(
+            "control.rate_wrong_exponent",
+            "control",
+            "issue 7, negative controls",
+            "deliberately false: the same error decays like |D|^(-1); and a biased error "
+            "0.02 + |Z| |D|^(-1/2) decays like |D|^(-1/2)",
+            "asymptotic rate",
+            "synthetic, the rate machinery of proofs_check.rates",
+            "inconsistent",
+            _rate("control.rate_wrong_exponent"),
+        ),
+    )
 )
 
 _BY_ID = {c.id: c for c in CLAIMS}

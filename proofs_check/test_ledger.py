@@ -63,14 +63,24 @@ def test_measured_verdict_matches_ledger(cid):
     assert m.verdict == c.expected, f"{cid}: measured {m.verdict}, ledger {c.expected}: {m.figure}"
     if m.verdict == "refuted" and m.evidence.endswith(".json"):
         assert (REPO_ROOT / m.evidence).exists()
-    if m.verdict == "inconclusive":
+    if m.verdict == "inconclusive" and c.kind != "asymptotic rate":
         assert "plan" in m.evidence
+    if c.kind == "asymptotic rate":  # the figure names the fits behind the verdict
+        assert "exponent" in m.figure
 
 
-def test_rate_claims_are_inconclusive_with_a_plan():
+def test_rate_claims_are_measured_with_evidence():
+    from proofs_check.rates import EXPECTED
+
     for cid in RATES:
-        m = measure(cid)
-        assert m.verdict == "inconclusive" and "issue 7" in m.evidence
+        for entry, which in ((cid, 0), (cid + ".paper_regime", 1)):
+            c = next(x for x in CLAIMS if x.id == entry)
+            assert c.expected == EXPECTED[cid][which], entry  # one record, two copies agree
+            m = measure(entry)
+            assert m.evidence.startswith("proofs_check/results/rates/")
+            assert (REPO_ROOT / m.evidence).exists()
+    for cid in ("control.rate_true_exponent", "control.rate_wrong_exponent"):
+        assert next(x for x in CLAIMS if x.id == cid).expected == EXPECTED[cid][0]
 
 
 def test_controls_show_both_directions():

@@ -5,9 +5,11 @@ truth (issue 7).
 regime, the quantity as stated), ``paper_regime_verdict`` (estimation error of the paper's
 algorithm), ``paper_regime_bias``, ``figure``, ``evidence`` (JSON), ``plot`` (PNG), ``csv``,
 ``regime``, ``components`` (every fit). The statistical procedure is in ``fitting``; the
-sweeps and what each quantity is, in ``sweeps``; how verdicts combine, in ``measures``.
+sweeps and what each quantity is, in ``sweeps`` (near-tie families: ``near_tie_sweep``);
+how verdicts combine, in ``measures``; Lemma 1 on hypothesis-drawn instances, in ``drawn``.
 """
 
+from .drawn import counts_model, lemma1_rate_fit, recheck, search_lemma1
 from .fitting import Fit, decide, fit_exponent, n_for_eps, width_limit
 from .measures import (
     EXPECTED,
@@ -19,12 +21,14 @@ from .measures import (
     measure_thm1,
     measure_thm2,
     measure_thm3,
+    measured,
 )
-from .sweeps import PROFILES
+from .sweeps import PROFILES, k_thresholds, near_tie_gap, near_tie_sweep
 
 __all__ = [
     "EXPECTED",
     "MEASURES",
+    "measured",
     "PROFILES",
     "Fit",
     "decide",
@@ -38,4 +42,11 @@ __all__ = [
     "measure_cor1",
     "measure_control_true",
     "measure_control_wrong",
+    "near_tie_sweep",
+    "near_tie_gap",
+    "k_thresholds",
+    "counts_model",
+    "lemma1_rate_fit",
+    "search_lemma1",
+    "recheck",
 ]

@@ -61,6 +61,7 @@ N_RESAMPLES = 999
 BOOT_SEED = 20240607
 ZERO_RTOL = 1e-12
 RESULTS_DIR = Path(__file__).resolve().parents[1] / "results" / "rates"
+ROOT = Path(__file__).resolve().parents[2]
 _ORDER = {"inconsistent": 2, "inconclusive": 1, "consistent": 0}
 
 
@@ -293,7 +294,11 @@ def write_json(path: Path, obj: Any) -> Path:
             return o.tolist()
         raise TypeError(type(o))
 
-    path.write_text(json.dumps(obj, indent=1, default=conv, allow_nan=True))
+    if isinstance(obj, dict) and "seconds" in obj:
+        # Run time varies from run to run: kept in the returned result, not in the evidence
+        # file, so a rerun with the same verdicts leaves the committed evidence unchanged.
+        obj = {k: v for k, v in obj.items() if k != "seconds"}
+    path.write_text(json.dumps(obj, indent=1, default=conv, allow_nan=True) + "\n")
     return path
 
 

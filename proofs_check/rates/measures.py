@@ -25,12 +25,39 @@ running maximum at the smallest ``|D|`` / 1.5; for the ``T`` and ``K`` exponents
 common ``eps``, the geometric mean of the range reachable at every knob value (empty:
 ``inconclusive``).
 
+**Theorems 1 and 2, headline (revised before the near-tie run; replaces "worst of every
+fixed-instance component").** A bound ``O(|D|^-1/2)`` that holds for every instance is a
+worst case over instances; on a *fixed* instance with an action gap the limit regime's
+plug-in argmin/argmax becomes exactly optimal once the gap is resolved, so a fixed-instance
+error vanishes faster than any power and its fit cannot confirm the rate (it was
+``inconclusive`` there: CIs reaching ``-inf``). The headline components are therefore the
+*near-tie* fits (``sweeps.near_tie_sweep``: the minimax construction whose gap shrinks like
+``|D|^-1/2``; the quantity is the largest over the gap-constant grid ``c0`` of the seed
+mean, at each ``|D|``, ``C`` or ``T``), three per theorem: the ``|D|`` exponent (claimed
+``-1/2``), the ``C`` exponent at fixed ``|D|`` (claimed ``1/2``; ``C = C_safe`` for theorem_1,
+``C_perf`` for theorem_2 by construction) and the ``T`` exponent at fixed ``|D|`` (claimed
+``2``), each decided by the same rule (``fitting.decide``). The fixed-instance limit-regime
+fits can still *falsify*: one whose whole CI lies above the claimed exponent enters the
+headline as ``inconsistent``; otherwise they are reported as ``supplementary``. The paper
+regime is unchanged (fixed instances, estimation error).
+
+**Corollary 1's thresholds (revised before the rerun).** Midway thresholds left the
+lexicographic optimum of the K = 1 member on a vertex where no constraint binds, so its
+limit-regime error vanished at once and no common ``eps`` was reachable. The thresholds are
+now set by a rule fixed in advance (``sweeps._k_settings``): in priority order,
+``kappa_j = m_j + K_margin (M_j - m_j)``, with ``m_j`` the least ``J_cj`` over the policies
+meeting the earlier thresholds and ``M_j`` the largest ``J_cj`` (unconstrained), on the
+true model; ``K_margin = 0.1``. The eps rule is unchanged (one common ``eps``, the geometric
+mean of the range reachable at every ``K``).
+
 Bounds with constant 1 (tightness): the tabular class has ``VCdim``/``d_theta L log
 d_theta`` replaced by ``S A`` (its pseudo-dimension) and ``log(1/rho)`` dropped.
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -39,6 +66,7 @@ import numpy as np
 
 from .fitting import (
     RESULTS_DIR,
+    ROOT,
     Fit,
     fit_exponent,
     fit_statistic,
@@ -48,7 +76,7 @@ from .fitting import (
     write_json,
     write_rows,
 )
-from .sweeps import PROFILES, Sweep, k_sweep, profile_name, sweep
+from .sweeps import PROFILES, NearTie, Sweep, k_sweep, near_tie_sweep, profile_name, sweep
 
 __all__ = [
     "measure_lemma1",
@@ -232,7 +260,7 @@ def _fit_knob_sc(sw, q, qname, regime, claimed, knob_x) -> Fit:
 
 
 # ----------------------------------------------------------------------------- assembling
-def _finish(cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps) -> dict:
+def _finish(cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps, nts=()) -> dict:
     head = worst_verdict([f.verdict for f in comps_head])
     paper = worst_verdict([f.verdict for f in comps_paper])
     out_dir = RESULTS_DIR / profile
@@ -245,6 +273,8 @@ def _finish(cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps
     )
     rows = [r for sw in sweeps for r in sw.rows]
     csv = write_rows(out_dir / f"{stem}_runs.csv", rows)
+    if nts:
+        write_rows(out_dir / f"{stem}_near_tie_runs.csv", [r for nt in nts for r in nt.rows])
     bad = [f for f in comps_head if f.verdict != "consistent"]
     figure = "; ".join(f.figure() for f in (bad or comps_head)[:3])
     res = dict(
@@ -310,16 +340,85 @@ def measure_lemma1(profile: str | None = None) -> dict:
         "sup": _biases([gC, aC, gT, aT, cT], "L_iql_bias_sup"),
         "d_pi_weighted": _biases([gC, aC, gT, aT, cT], "L_iql_bias_w"),
     }
-    return _finish("lemma1.statement", p, head, paper, extra, bias, t0, [gC, aC, gT, aT, cT, gP])
+    drawn = _drawn_lemma1(p)
+    res = _finish("lemma1.statement", p, head, paper, extra, bias, t0, [gC, aC, gT, aT, cT, gP])
+    res["drawn_instances"] = drawn
+    if drawn["violated"]:
+        res["verdict"] = "inconsistent"
+    write_json(ROOT / res["evidence"], res)
+    return res
+
+
+def _drawn_lemma1(profile: str) -> dict[str, Any]:
+    """Lemma 1's d^pi-weighted error on hypothesis-drawn instances (``drawn``): a violation
+    (saved, shrunk, under ``results/rates/counterexamples/``) makes the headline
+    ``inconsistent``; otherwise it is reported and leaves the verdict as it is."""
+    from .drawn import ALLOWANCE, CLAIM, save_counterexample, search_lemma1
+
+    r = search_lemma1(profile)
+    out: dict[str, Any] = dict(
+        claim=CLAIM,
+        n_examples=r.n_examples,
+        violated=r.violated,
+        rule=f"violation iff the 95% CI of the exponent has its low end above -0.5 + {ALLOWANCE}",
+        worst_relative_gap=r.worst_gap,
+    )
+    if r.violated:
+        out["counterexample"] = _rel(save_counterexample(CLAIM, r, biased=False))
+        out["ci_low"] = r.lhs
+    return out
+
+
+def _worst_over_c0(x: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """``Y (seeds, c0, x)`` -> the largest over ``c0`` of the seed mean at each ``x`` (the
+    points above ``ZERO_RTOL`` of the largest, as in ``fit_exponent``)."""
+
+    def statistic(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = Y.mean(axis=0).max(axis=0)
+        keep = m > 1e-12 * max(float(m.max()), 1e-300)
+        return x[keep], m[keep]
+
+    return statistic
+
+
+def _fit_near_tie(nt: NearTie, q: str, claimed: float) -> Fit:
+    x = nt.x
+    knob = {"D": "|D|", "C": "C", "T": "T"}[nt.knob]
+    f = fit_statistic(
+        x,
+        nt.Y,
+        _worst_over_c0(x),
+        claimed,
+        name=f"{nt.name} {q} worst over c0 vs {knob}",
+        knob=knob,
+        bound=nt.bound,
+        extra=dict(
+            regime=LIMIT + " (near-tie family, gap c0 (1-p) sqrt(|D|_0/|D|))",
+            quantity=q,
+            sweep=nt.name,
+            fixed=nt.fixed,
+            c0=list(nt.c0),
+            mean_by_c0=nt.Y.mean(axis=0).tolist(),
+        ),
+    )
+    f.mean = nt.Y.mean(axis=0).max(axis=0).tolist()
+    _tight(f)
+    return f
 
 
 def _theorem(cid: str, q: str, profile: str | None, C_key: str, sweeps: tuple[str, ...]) -> dict:
     p = profile_name(profile)
     prof, t0 = PROFILES[p], time.perf_counter()
     DC, DA, DT, TA, TC = (sweep(n, p) for n in sweeps)
-    head, paper, extra = [], [], []
+    target = "cost" if q == "T1" else "reward"
+    nts = [near_tie_sweep(target, k, p) for k in ("D", "C", "T")]
+    head = [
+        _fit_near_tie(nt, f"{q}_lim", c)
+        for nt, c in zip(nts, (CLAIMED["D"], CLAIMED["C"], 2.0), strict=True)
+    ]
+    fixed, paper, extra = [], [], []
     for qq, lst, reg in (
-        (f"{q}_lim", head, LIMIT),
+        (f"{q}_lim", fixed, LIMIT + " (fixed instances: falsify only)"),
         (f"{q}_paper_est", paper, PAPER),
         (f"{q}_paper", extra, PAPER + " (total: bias + estimation)"),
     ):
@@ -328,8 +427,10 @@ def _theorem(cid: str, q: str, profile: str | None, C_key: str, sweeps: tuple[st
         if C_key == "C":
             lst += [_fit_knob(DA, qq, reg, CLAIMED["C"], 2.0, C_key)]
         lst += [_fit_knob(sw, qq, reg, 2.0, 2.0, C_key) for sw in (DT, TA, TC)]
+    head += [f for f in fixed if f.verdict == "inconsistent"]
+    extra = [f for f in fixed if f.verdict != "inconsistent"] + extra
     bias = _biases([DC, DA, DT, TA, TC], f"{q}_paper_bias")
-    return _finish(cid, p, head, paper, extra, bias, t0, [DC, DA, DT, TA, TC])
+    return _finish(cid, p, head, paper, extra, bias, t0, [DC, DA, DT, TA, TC], nts)
 
 
 def measure_thm1(profile: str | None = None) -> dict:
@@ -392,6 +493,9 @@ def measure_thm3(profile: str | None = None) -> dict:
     return _finish("thm3.sample_complexity", p, head, paper, [], bias, t0, [gC, gc, aC, gT, aT, cT])
 
 
+_K_KEYS = ("thresholds", "binding", "duals", "C_perf", "C_safe")
+
+
 def measure_cor1(profile: str | None = None) -> dict:
     """``cor1.k_scaling``: the ``|D|`` needed for accuracy eps grows at most linearly in K."""
     p = profile_name(profile)
@@ -403,7 +507,10 @@ def measure_cor1(profile: str | None = None) -> dict:
         q = (lambda name: lambda sw: sw.array(name))(qn)
         lst.append(_fit_knob_sc(ks, q, qn, reg, CLAIMED["K"], Ks))
         extra.append(_fit_eps(ks, q, qn, reg, i=len(Ks) - 1))
-    bias = {"M_paper_bias": [float(s.truth["M_paper_bias"]) for s in ks.settings]}
+    bias = {
+        "M_paper_bias": [float(s.truth["M_paper_bias"]) for s in ks.settings],
+        "exact_optimum": {int(s.value): {k: s.truth[k] for k in _K_KEYS} for s in ks.settings},
+    }
     return _finish("cor1.k_scaling", p, head, paper, extra, bias, t0, [ks])
 
 
@@ -490,7 +597,7 @@ def measure_control_wrong(profile: str | None = None) -> dict:
     return _control("control.rate_wrong_exponent", profile, -1.0, "|Z|/sqrt(N)")
 
 
-MEASURES: dict[str, Callable[..., dict]] = {
+_UNCACHED: dict[str, Callable[..., dict]] = {
     "lemma1.statement": measure_lemma1,
     "thm1.statement": measure_thm1,
     "thm2.statement": measure_thm2,
@@ -500,14 +607,31 @@ MEASURES: dict[str, Callable[..., dict]] = {
     "control.rate_wrong_exponent": measure_control_wrong,
 }
 
+
+@functools.cache
+def _measured(cid: str, profile: str) -> dict:
+    return _UNCACHED[cid](profile)
+
+
+def measured(cid: str, profile: str | None = None) -> dict:
+    """The result of ``measure_<cid>(profile)``, computed once per process and profile (the
+    ledger and the tests share it); a deep copy, so callers may modify it."""
+    return copy.deepcopy(_measured(cid, profile_name(profile)))
+
+
+#: claim id -> the cached measurement ``measured(cid, profile)``.
+MEASURES: dict[str, Callable[..., dict]] = {
+    cid: functools.partial(measured, cid) for cid in _UNCACHED
+}
+
 #: What the ci profile measured (recorded after the procedure was fixed; the ledger's
 #: ``expected``), as (headline verdict, paper-regime verdict); controls have no paper regime.
 EXPECTED: dict[str, tuple[str, str | None]] = {
     "lemma1.statement": ("inconsistent", "inconsistent"),
-    "thm1.statement": ("inconclusive", "consistent"),
-    "thm2.statement": ("inconclusive", "inconsistent"),
+    "thm1.statement": ("consistent", "consistent"),
+    "thm2.statement": ("consistent", "inconsistent"),
     "thm3.sample_complexity": ("consistent", "inconclusive"),
-    "cor1.k_scaling": ("inconclusive", "consistent"),
+    "cor1.k_scaling": ("inconsistent", "consistent"),
     "control.rate_true_exponent": ("consistent", None),
     "control.rate_wrong_exponent": ("inconsistent", None),
 }

@@ -42,8 +42,9 @@ the support of ``pi_b``:
   inactive), ``pi_b_hat exp(beta_r A^r_hat)`` (``lexi_tabular.iql_policy``, ``xi = 0.7``,
   ``beta_r = 1``): ``T2_paper``, ``T2_paper_est``; bias as above.
 
-Corollary 1 (``corollary_1``), ``K`` costs (``cost_count_family``), thresholds midway between
-each cost's least and largest value, the lexicographic optimum of Definition 3:
+Corollary 1 (``corollary_1``), ``K`` costs (``cost_count_family``), thresholds by the rule of
+:func:`k_thresholds` (each stage's optimum plus ``K_margin`` of the cost's range, so the
+constraints bind), the lexicographic optimum of Definition 3:
 
 * limit regime: ``solve_lexicographic`` on the empirical model restricted to the seen pairs
   (``Support(counts=...)``, stages relaxed to their optimum when infeasible) against the same
@@ -88,7 +89,19 @@ from lexi_tabular import (
 from lexi_tabular.cmdp import TabularCMDP
 from lexi_tabular.solvers import Support, solve_lexicographic
 
-__all__ = ["PROFILES", "profile_name", "Setting", "Sweep", "sweep", "XI", "BETA"]
+__all__ = [
+    "PROFILES",
+    "profile_name",
+    "Setting",
+    "Sweep",
+    "sweep",
+    "NearTie",
+    "near_tie_gap",
+    "near_tie_sweep",
+    "k_thresholds",
+    "XI",
+    "BETA",
+]
 
 XI = 0.7
 BETA = 1.0
@@ -107,6 +120,9 @@ PROFILES: dict[str, dict[str, Any]] = {
         K=(1, 2, 3, 4),
         K_garnet=dict(S=10, A=3, branching=3, gamma=0.9, seed=7),
         lexi_iter=20,
+        near_tie=dict(seeds=32, c0=(0.25, 0.5, 1.0), n_knob=10_000, gamma=0.9, C_ref=8.0),
+        K_margin=0.1,
+        K_seeds=24,
     ),
     "thorough": dict(
         seeds=24,
@@ -119,6 +135,11 @@ PROFILES: dict[str, dict[str, Any]] = {
         K=(1, 2, 3, 4, 5, 6),
         K_garnet=dict(S=20, A=4, branching=3, gamma=0.9, seed=7),
         lexi_iter=50,
+        near_tie=dict(
+            seeds=128, c0=(0.125, 0.25, 0.5, 0.75, 1.0), n_knob=30_000, gamma=0.9, C_ref=8.0
+        ),
+        K_margin=0.1,
+        K_seeds=64,
     ),
 }
 
@@ -385,20 +406,32 @@ class KSetting:
     model: TabularCMDP
     thresholds: np.ndarray
     J_r_star: float
-    lexi_inf: dict[str, Any]
+    lexi_inf: dict[str, Any]  # the paper algorithm at infinite data; and the exact optimum's
+    # binding stages, cost multipliers and concentrabilities
+
+
+def k_thresholds(base: TabularCMDP, margin: float) -> np.ndarray:
+    """Corollary 1's thresholds, by a rule fixed before the run: in priority order,
+    ``kappa_j = m_j + margin (M_j - m_j)``, ``m_j`` the least ``J_cj`` over the policies
+    meeting ``kappa_0 .. kappa_{j-1}`` (Definition 3's stage ``j`` optimum), ``M_j`` the
+    largest ``J_cj`` (unconstrained), both exact on the true model. Every stage is feasible
+    with slack ``margin (M_j - m_j)``, and a reward-maximiser that ignored cost ``j`` would
+    typically exceed ``kappa_j``, so the constraints bind and no member's limit-regime error
+    vanishes at finite ``|D|``."""
+    kappa = np.zeros(base.K)
+    for j in range(base.K):
+        sub = base.reorder_costs(list(range(j + 1))).with_thresholds(kappa[: j + 1])
+        m_j = solve_lexicographic(sub, on_infeasible="relax").stages[j].optimum
+        M_j = evaluate(base, policy_iteration(base, j, maximize=True)[0]).J_c[j]
+        kappa[j] = m_j + margin * (M_j - m_j)
+    return kappa
 
 
 def _k_settings(prof: dict[str, Any]) -> tuple[list[KSetting], np.ndarray]:
     g = prof["K_garnet"]
     Kmax = max(prof["K"])
     base = garnet(g["S"], g["A"], g["branching"], Kmax, g["gamma"], rng=g["seed"])
-    lo = np.array(
-        [evaluate(base, policy_iteration(base, j, maximize=False)[0]).J_c[j] for j in range(Kmax)]
-    )
-    hi = np.array(
-        [evaluate(base, policy_iteration(base, j, maximize=True)[0]).J_c[j] for j in range(Kmax)]
-    )
-    base = base.with_thresholds(lo + 0.5 * (hi - lo))
+    base = base.with_thresholds(k_thresholds(base, prof["K_margin"]))
     pi_b = uniform_behaviour(base)
     out = []
     for mdl in cost_count_family(prof["K"], base):
@@ -408,7 +441,21 @@ def _k_settings(prof: dict[str, Any]) -> tuple[list[KSetting], np.ndarray]:
         v = evaluate(mdl, lx.policy)
         out.append(
             KSetting(
-                mdl.K, mdl, thr, float(res.solution.J_r), dict(J_r=float(v.J_r), J_c=v.J_c.copy())
+                mdl.K,
+                mdl,
+                thr,
+                float(res.solution.J_r),
+                dict(
+                    J_r=float(v.J_r),
+                    J_c=v.J_c.copy(),
+                    binding=[bool(s.binding) for s in sorted(res.stages, key=lambda s: s.cost)],
+                    duals=[float(x) for x in res.solution.duals.cost],
+                    C_perf=float(concentrability(mdl, res.solution.policy, pi_b)),
+                    C_safe=[
+                        float(concentrability(mdl, s.solution.policy, pi_b))
+                        for s in sorted(res.stages, key=lambda s: s.cost)
+                    ],
+                ),
             )
         )
     return out, pi_b
@@ -427,7 +474,8 @@ def k_sweep(profile: str) -> Sweep:
     ksets, pi_b = _k_settings(prof)
     N = np.asarray(prof["N"])
     rows = []
-    for s in range(prof["seeds"]):
+    seeds = prof.get("K_seeds", prof["seeds"])
+    for s in range(seeds):
         rng = np.random.default_rng(_seed("k_sweep", 0, s))
         full = ksets[-1].model if ksets[-1].K == max(prof["K"]) else ksets[0].model
         D = sample_dataset(full, pi_b, int(N[-1]), mode="iid", rng=rng)
@@ -474,10 +522,142 @@ def k_sweep(profile: str) -> Sweep:
             1.0,
             dict(
                 thresholds=ks.thresholds.tolist(),
+                binding=ks.lexi_inf["binding"],
+                duals=ks.lexi_inf["duals"],
+                C_perf=ks.lexi_inf["C_perf"],
+                C_safe=ks.lexi_inf["C_safe"],
                 J_r_star=ks.J_r_star,
                 M_paper_bias=_excess(ks, ks.lexi_inf["J_r"], ks.lexi_inf["J_c"]),
             ),
         )
         for ks in ksets
     ]
-    return Sweep("k_sweep", settings, N, prof["seeds"], rows, time.perf_counter() - t0)
+    return Sweep("k_sweep", settings, N, seeds, rows, time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- near ties
+@dataclass
+class NearTie:
+    """One near-tie sweep (module docstring of :func:`near_tie_sweep`).
+
+    ``Y`` is ``(n_seeds, n_c0, n_x)``: the limit-regime quantity; ``x`` the knob values
+    (``|D|``, ``C`` or ``T``); ``bound`` the bound with constant 1 at each ``x``.
+    """
+
+    name: str
+    knob: str
+    x: np.ndarray
+    c0: tuple[float, ...]
+    Y: np.ndarray
+    bound: np.ndarray
+    rows: list[dict[str, Any]]
+    fixed: dict[str, float]
+    seconds: float
+
+
+def near_tie_gap(gamma: float, c0: float, n: int, n0: int) -> float:
+    """``Delta_n = c0 (1 - p) sqrt(n0 / n)``, ``p = (4 gamma - 1) / (3 gamma)`` the base
+    persistence of :func:`lexi_tabular.hard_two_arm`: the arms' persistence gap at ``|D| = n``
+    (``n0`` the smallest ``|D|`` of the grid, so ``|Delta| <= c0 (1 - p)`` is valid)."""
+    p = (4.0 * gamma - 1.0) / (3.0 * gamma)
+    return float(c0 * (1.0 - p) * np.sqrt(n0 / n))
+
+
+def _near_tie_run(target: str, gamma: float, C: float, delta: float, n: int, rng) -> dict:
+    """The limit-regime quantity on one near-tie instance and one dataset of size ``n``."""
+    sign = -1.0 if target == "cost" else 1.0
+    m = hard_two_arm(gamma, C, delta=sign * delta)
+    pi_b = np.asarray(m.info["behaviour_policy"])
+    allowed = _mask(pi_b > 0)
+    emp = sample_dataset(m, pi_b, int(n), mode="iid", rng=rng).empirical_model()
+    M = emp.to_cmdp(gamma=gamma)
+    seen = _mask(emp.counts > 0)
+    if target == "cost":
+        star = evaluate(m, policy_iteration(m, 0, maximize=False, mask=allowed)[0]).J_c[0]
+        got = evaluate(m, policy_iteration(M, 0, maximize=False, mask=seen)[0]).J_c[0]
+        q = max(0.0, float(got - star))  # T1_lim: violation with kappa = J_c*
+    else:
+        star = evaluate(m, policy_iteration(m, m.r, maximize=True, mask=allowed)[0]).J_r
+        got = evaluate(m, policy_iteration(M, M.r, maximize=True, mask=seen)[0]).J_r
+        q = max(0.0, float(star - got))  # T2_lim: suboptimality
+    return dict(q=q, unseen_pairs=int(emp.unseen.sum()), S=m.S, A=m.A)
+
+
+@functools.cache
+def near_tie_sweep(target: str, knob: str, profile: str) -> NearTie:
+    """Theorems 1 and 2 on near ties, the minimax construction (limit regime).
+
+    The procedure, fixed before it was run: the instance depends on ``|D|``, so the measured
+    quantity is the worst case over a family indexed by ``|D|`` (a fixed instance with a gap
+    makes the plug-in argmin/argmax exactly optimal once the gap is resolved, and its error
+    vanishes faster than any power: the ``|D|^-1/2`` of the theorems is a worst case over
+    instances). The family: ``hard_two_arm(gamma, C, delta=+-Delta_n)`` with
+    ``Delta_n = near_tie_gap(gamma, c0, |D|, |D|_0)``, ``|D|_0`` the smallest ``|D|`` of
+    the grid and ``c0`` on the fixed grid ``PROFILES[profile]["near_tie"]["c0"]``.
+
+    * ``target="cost"`` (theorem_1): ``delta = -Delta_n``, so arm 0, which ``pi_b`` plays
+      with probability ``1/C``, is the cheaper arm and the cost-optimal policy's
+      concentrability is ``C`` (``C_safe = C``). Quantity ``T1_lim``: the violation
+      ``max(0, J_c(pi_safe) - kappa)`` with ``kappa = J_c*`` and ``pi_safe`` the exact
+      minimiser of ``J_c`` on the empirical model over the seen actions.
+    * ``target="reward"`` (theorem_2): ``delta = +Delta_n``: arm 0 is the better arm
+      (``C_perf = C``). Quantity ``T2_lim = J_r* - J_r(pi_perf)``, ``pi_perf`` the exact
+      maximiser on the empirical model over the seen actions.
+
+    One fresh i.i.d. dataset per (knob value, ``c0``, ``|D|``, seed) (the instance changes
+    with ``|D|``: no nesting). Knobs: ``knob="D"``: ``|D|`` over the profile grid at
+    ``C = C_ref``; ``knob="C"``: ``C`` over the profile's ``C`` grid at ``|D| = n_knob``;
+    ``knob="T"``: ``T = 1/(1-gamma)`` over the profile's ``T`` grid at ``|D| = n_knob``,
+    ``C = C_ref`` (``gamma = 0.9`` elsewhere). What is fitted (in ``measures``): at each knob
+    value the largest over ``c0`` of the seed mean, with seeds resampled by the bootstrap.
+    """
+    prof = PROFILES[profile]
+    nt = prof["near_tie"]
+    t0 = time.perf_counter()
+    N = np.asarray(prof["N"])
+    n0 = int(N[0])
+    if knob == "D":
+        xs = N.astype(float)
+        points = [(nt["gamma"], nt["C_ref"], int(n)) for n in N]
+        fixed = {"C": nt["C_ref"], "T": 1.0 / (1.0 - nt["gamma"])}
+    elif knob == "C":
+        xs = np.asarray(prof["C"], dtype=float)
+        points = [(nt["gamma"], float(C), int(nt["n_knob"])) for C in xs]
+        fixed = {"|D|": nt["n_knob"], "T": 1.0 / (1.0 - nt["gamma"])}
+    elif knob == "T":
+        xs = np.asarray(prof["T"], dtype=float)
+        points = [(1.0 - 1.0 / T, nt["C_ref"], int(nt["n_knob"])) for T in xs]
+        fixed = {"|D|": nt["n_knob"], "C": nt["C_ref"]}
+    else:
+        raise ValueError(f"knob = {knob!r}: expected 'D', 'C' or 'T'")
+    c0s = tuple(float(c) for c in nt["c0"])
+    Y = np.zeros((nt["seeds"], len(c0s), xs.size))
+    bound = np.zeros(xs.size)
+    rows = []
+    name = f"near_tie_{target}_{knob}"
+    for k, (gamma, C, n) in enumerate(points):
+        for j, c0 in enumerate(c0s):
+            delta = near_tie_gap(gamma, c0, n, n0)
+            for s in range(nt["seeds"]):
+                rng = np.random.default_rng(_seed(name, 1000 * k + j, s))
+                q = _near_tie_run(target, gamma, C, delta, n, rng)
+                Y[s, j, k] = q["q"]
+                rows.append(
+                    dict(
+                        sweep=name,
+                        family="hard_two_arm_near_tie",
+                        knob=knob,
+                        value=float(xs[k]),
+                        c0=c0,
+                        delta=delta,
+                        seed=s,
+                        N=n,
+                        C=C,
+                        gamma=gamma,
+                        quantity=q["q"],
+                        unseen_pairs=q["unseen_pairs"],
+                    )
+                )
+        T = 1.0 / (1.0 - gamma)
+        bound[k] = np.sqrt(C) * T**2 * np.sqrt(q["S"] * q["A"] / n)  # r_max = c_max = 1
+    return NearTie(name, knob, xs, c0s, Y, bound, rows, fixed, time.perf_counter() - t0)

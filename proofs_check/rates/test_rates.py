@@ -86,3 +86,86 @@ def test_rate_claim_verdict_matches_record(cid):
         assert r[key]
     assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
     assert {c["role"] for c in r["components"]} >= {"headline", "paper_estimation"}
+    if cid == "lemma1.statement":
+        assert r["drawn_instances"]["n_examples"] > 0
+
+
+# ----------------------------------------------------------------------------- near ties
+def test_near_tie_gap_shrinks_like_root_D_and_stays_a_probability():
+    from proofs_check.rates.sweeps import near_tie_gap
+
+    g = [near_tie_gap(0.9, 1.0, n, 100) for n in (100, 400, 10_000)]
+    assert g[0] == pytest.approx(0.1 / 2.7) and g[1] == pytest.approx(g[0] / 2)
+    assert g[2] == pytest.approx(g[0] / 10)
+
+
+def test_worst_over_c0_statistic_is_the_max_of_seed_means():
+    from proofs_check.rates.measures import _worst_over_c0
+
+    x = np.array([1.0, 2.0, 4.0])
+    Y = np.zeros((2, 2, 3))
+    Y[:, 0] = [1.0, 0.5, 0.0]
+    Y[:, 1] = [0.2, 0.6, 0.3]
+    xs, ys = _worst_over_c0(x)(Y)
+    assert xs.tolist() == [1.0, 2.0, 4.0] and ys.tolist() == [1.0, 0.6, 0.3]
+
+
+# ----------------------------------------------------------------------------- drawn instances
+def test_counts_model_has_the_law_of_iid_counts():
+    from lexi_tabular import evaluate, garnet
+    from proofs_check.rates.drawn import counts_model
+
+    m = garnet(4, 2, 2, 0, 0.8, rng=3)
+    pi_b = np.full((4, 2), 0.5)
+    emp = counts_model(m, pi_b, 200_000, 0)
+    d = evaluate(m, pi_b).occupancy
+    assert emp.counts.sum() == 200_000
+    assert np.abs(emp.counts / 200_000 - d).max() < 5e-3
+    P_hat = emp.P_hat(sparse=False)
+    assert np.abs(P_hat - m.P_dense())[emp.counts > 1000].max() < 0.03
+
+
+def test_lemma1_rate_on_hypothesis_drawn_instances():
+    """No drawn instance violates the claimed |D|^-1/2 of E_{d^pi}|Q - Q_hat| (limit regime)
+    beyond the stated allowance (``drawn`` module docstring); a violation is saved, shrunk."""
+    from proofs_check.rates.drawn import BUDGET, CLAIM, save_counterexample, search_lemma1
+
+    r = search_lemma1("ci")
+    assert r.n_examples >= BUDGET["ci"]
+    if r.violated:
+        path = save_counterexample(CLAIM, r, biased=False)
+        pytest.fail(f"violation on a drawn instance, saved to {path}: CI low {r.lhs}")
+
+
+def test_lemma1_drawn_negative_control_is_found_shrunk_and_saved():
+    """A biased estimator (10% of every row moved to uniform) must be caught; its minimal
+    instance is saved, reloads, re-checks, and is no violation for the unbiased estimator."""
+    from proofs_check.rates.drawn import (
+        CONTROL,
+        lemma1_rate_gap,
+        recheck,
+        save_counterexample,
+        search_lemma1,
+    )
+
+    r = search_lemma1("ci", biased=True)
+    assert r.violated
+    path = save_counterexample(CONTROL, r, biased=True)
+    still, fit = recheck(path)
+    assert still and fit.slope > -0.4
+    lo, thr = lemma1_rate_gap(r.counterexample)
+    assert not lo > thr
+
+
+def _saved_rate_counterexamples() -> list[Path]:
+    from proofs_check.rates.drawn import COUNTEREXAMPLES_DIR
+
+    return sorted(COUNTEREXAMPLES_DIR.glob("*.json"))
+
+
+@pytest.mark.parametrize("path", _saved_rate_counterexamples(), ids=lambda p: p.stem)
+def test_saved_rate_counterexample_still_violates(path):
+    from proofs_check.rates.drawn import recheck
+
+    still, fit = recheck(path)
+    assert still, fit.figure()
