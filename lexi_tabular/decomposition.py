@@ -402,7 +402,7 @@ def solve_lexicographic_decomposition(
     (the stage held on its optimal face; module doc). ``StageResult.threshold`` reports
     the row actually used.
     """
-    from .solvers import LexicographicResult, StageResult
+    from .solvers import LexicographicResult, StageResult, _stage_status
 
     pool = ColumnPool(cmdp, restrict, tol=tol, max_rounds=max_rounds)
     hold = HOLD_RTOL * max(cmdp.c_max, 1e-12) / (1.0 - cmdp.gamma)
@@ -414,15 +414,7 @@ def solve_lexicographic_decomposition(
         sol = pool.solution(out, [i for i, _ in rows], t0)
         optimum = float(out["objective"])
         kj = float(kap[j])
-        relaxed = optimum > kj + 1e-9 * max(1.0, abs(kj))
-        name = f"stage {pos + 1} (cost {j}, {cmdp.cost_name(j)})"
-        if relaxed and on_infeasible == "raise":
-            raise InfeasibleError(
-                f"{name}: J_c[{j}] <= {kj!r} cannot be met over the earlier stages' "
-                f"feasible set; the least achievable J_c[{j}] is {optimum!r}",
-                constraint=name,
-                least_value=optimum,
-            )
+        relaxed, name = _stage_status(cmdp, pos, j, optimum, kj, on_infeasible)
         mult = -np.asarray(out["lam"], dtype=np.float64)
         held = relaxed and slack == 0
         if not relaxed:

@@ -1047,6 +1047,24 @@ def _diagnose(prog: OccupancyProgram, cons: dict[int, float], solver: str | None
         held.append(j)
 
 
+def _stage_status(
+    cmdp: TabularCMDP, pos: int, j: int, optimum: float, kj: float, on_infeasible: str
+) -> tuple[bool, str]:
+    """Whether lexicographic stage ``pos`` (cost ``j``) must be relaxed (its least achievable
+    ``J_c[j]`` exceeds ``kappa_j``, beyond 1e-9 relative), and its name; raises
+    ``InfeasibleError`` with that least value when ``on_infeasible="raise"``."""
+    relaxed = optimum > kj + 1e-9 * max(1.0, abs(kj))
+    name = f"stage {pos + 1} (cost {j}, {cmdp.cost_name(j)})"
+    if relaxed and on_infeasible == "raise":
+        raise InfeasibleError(
+            f"{name}: J_c[{j}] <= {kj!r} cannot be met over the earlier stages' "
+            f"feasible set; the least achievable J_c[{j}] is {optimum!r}",
+            constraint=name,
+            least_value=optimum,
+        )
+    return relaxed, name
+
+
 def solve_lexicographic(
     cmdp: TabularCMDP,
     order: Sequence[int] | None = None,
@@ -1141,15 +1159,7 @@ def solve_lexicographic(
         _verify(sol, f"J_c[{j}]", cmdp)
         optimum = sol.objective
         kj = float(kap[j])
-        relaxed = optimum > kj + 1e-9 * max(1.0, abs(kj))
-        name = f"stage {pos + 1} (cost {j}, {cmdp.cost_name(j)})"
-        if relaxed and on_infeasible == "raise":
-            raise InfeasibleError(
-                f"{name}: J_c[{j}] <= {kj!r} cannot be met over the earlier stages' "
-                f"feasible set; the least achievable J_c[{j}] is {optimum!r}",
-                constraint=name,
-                least_value=float(optimum),
-            )
+        relaxed, name = _stage_status(cmdp, pos, j, float(optimum), kj, on_infeasible)
         mult = -np.clip(np.concatenate([sol.duals.cost[ub_idx], sol.duals.face]), 0, None)
         held_face = False
         if not relaxed:
