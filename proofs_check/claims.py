@@ -224,6 +224,20 @@ def _rate(claim_id: str, regime: str = "headline") -> Callable[[], Measurement]:
     return check
 
 
+def _network_check() -> Measurement:
+    """``thm1.network_factor``: the deep critic's error against d_theta L log d_theta at a
+    fixed |D| (``proofs_check.rates.network``; the procedure is in its docstring)."""
+    from .rates.network import measured_network_factor
+
+    r = measured_network_factor()
+    return Measurement(
+        r["verdict"],
+        f"{r['regime']}: {r['figure']}",
+        r["evidence"],
+        {"plot": r["plot"], "csv": r["csv"], "factor_comparison": r["factor_comparison"]},
+    )
+
+
 CLAIMS: tuple[Claim, ...] = (
     Claim(
         "lemma1.contraction",
@@ -778,6 +792,21 @@ CLAIMS = (
         if c.id in _PAPER_REGIME_EXPECTED
     )
     + (
+        Claim(
+            "thm1.network_factor",
+            "theorem_1",
+            "theorem_1 / theorem_2 (VCdim = O(d_theta L log d_theta), anthony2009neural)",
+            "at fixed |D| the deep critic's error is O(sqrt(d_theta L log d_theta)): "
+            "exponent <= +1/2 in d_theta L log d_theta",
+            "asymptotic rate",
+            "deep IQL critic (lexi_deep, xi = 0.7), garnet S=8 A=3, |D|=300, width and depth "
+            "sweeps; error against the true model's IQL values",
+            "consistent",
+            _network_check,
+            condition="consistent with the upper bound, but the factor is not what drives the "
+            "error: wider nets lower it slightly, depth leaves it flat, the tabular estimation "
+            "error of the data sets the floor (one-hot states cap the effective capacity)",
+        ),
         Claim(
             "control.rate_true_exponent",
             "control",

@@ -12,6 +12,7 @@ import proofs_check.claims  # noqa: F401  (registers every gap)
 from proofs_check.checks.common import GAPS
 from proofs_check.checks.lexi import FLOAT_RECHECKS
 from proofs_check.exact import FLOAT, RATIONAL, load_counterexample
+from proofs_check.search import TOL
 
 FILES = sorted((Path(__file__).parent / "counterexamples").glob("*.json"))
 
@@ -39,7 +40,8 @@ def test_counterexample_rechecks_exactly(path):
     assert isinstance(lhs, Fraction) or isinstance(rhs, Fraction), "not exact arithmetic"
     lhs, rhs = Fraction(lhs), Fraction(rhs)
     assert lhs > rhs, f"{cid}: exact lhs {float(lhs)} <= rhs {float(rhs)}"
-    assert (lhs - rhs) / (1 + abs(lhs) + abs(rhs)) > Fraction(1, 10**6)
+    # the same relative margin the search used to call it a violation (search.TOL), exactly
+    assert (lhs - rhs) / (1 + abs(lhs) + abs(rhs)) > Fraction(TOL)
     # and the float recheck reproduces the recorded numbers
     exf, _ = load_counterexample(cid)
     lf, rf = GAPS[cid](exf, FLOAT)

@@ -21,8 +21,15 @@ from hypothesis import strategies as st
 import lexi_tabular.evaluation as ev
 from lexi_tabular.strategies import cmdps, policies, q_functions
 
-from ..exact import COUNTEREXAMPLE_DIR, awr_policy, expectile_values, save_counterexample
-from ..search import adversarial_search, search_budget
+from ..exact import (
+    COUNTEREXAMPLE_DIR,
+    FLOAT,
+    awr_policy,
+    expectile_values,
+    load_counterexample,
+    save_counterexample,
+)
+from ..search import TOL, adversarial_search, search_budget
 
 __all__ = [
     "Measurement",
@@ -85,6 +92,17 @@ def v_hat(ex: dict[str, Any], Q: np.ndarray, kind: str) -> np.ndarray:
 # ----------------------------------------------------------------------------- strategies
 _SMALL = dict(min_S=1, max_S=4, min_A=1, max_A=3, max_gamma=0.95)
 
+#: Scales of the critic error ``delta = Q_hat - Q``: the paper's steps quantify over every
+#: ``Q_hat`` in the class, and the exact critic (``delta = 0``) and nearly exact ones are where
+#: the dropped terms of a step show; drawing the scale from this list makes them frequent
+#: (hypothesis shrinks towards the first entry, 0) instead of rare float coincidences.
+DELTA_SCALES = (0.0, 1e-3, 0.1, 1.0)
+
+
+def _delta(draw, S: int, A: int, bound: float) -> np.ndarray:
+    scale = draw(st.sampled_from(DELTA_SCALES))
+    return scale * draw(q_functions(S, A, bound=bound))
+
 
 @st.composite
 def lemma_setting(draw, *, two_q: bool = False, delta_bound: float = 5.0):
@@ -98,7 +116,7 @@ def lemma_setting(draw, *, two_q: bool = False, delta_bound: float = 5.0):
         "pi": pi,
         "pi_b": pi_b,
         "nu": "r",
-        "Q_hat": Q + draw(q_functions(m.S, m.A, bound=delta_bound)),
+        "Q_hat": Q + _delta(draw, m.S, m.A, delta_bound),
     }
     if two_q:
         ex["Q1"] = draw(q_functions(m.S, m.A, bound=delta_bound))
@@ -134,7 +152,7 @@ def comparator_setting(
         p_star = draw(policies(m.S, m.A))
     pi_b = draw(policies(m.S, m.A, min_prob=0.05))
     _, Q_star = ev.evaluate_nu(m, p_star, sig)
-    Q_hat = Q_star + draw(q_functions(m.S, m.A, bound=delta_bound))
+    Q_hat = Q_star + _delta(draw, m.S, m.A, delta_bound)
     ex = {"m": m, "pi_star": p_star, "pi_b": pi_b, "Q_hat": Q_hat, "nu": nu, "xi": xi, "beta": beta}
     if pi_safe == "arbitrary":
         ex["pi_safe"] = draw(policies(m.S, m.A))
@@ -158,6 +176,18 @@ def _shape(ex: dict[str, Any]) -> str:
     return f"S={m.S}, A={m.A}, gamma={m.gamma:.4g}"
 
 
+def _stored_violation(claim_id: str, gap: Callable) -> tuple[float, float] | None:
+    """``(lhs, rhs)`` of the stored counterexample of ``claim_id`` if it still violates the
+    claim (float64, same tolerance as the search), else ``None``. A counterexample, once
+    found, refutes the claim whatever a later search's luck; ``test_counterexamples.py``
+    re-checks every stored one exactly."""
+    if not (COUNTEREXAMPLE_DIR / f"{claim_id}.json").exists():
+        return None
+    ex, _ = load_counterexample(claim_id)
+    lhs, rhs = (float(v) for v in gap(ex, FLOAT))
+    return (lhs, rhs) if (lhs - rhs) / (1.0 + abs(lhs) + abs(rhs)) > TOL else None
+
+
 def inequality_check(
     claim_id: str,
     strategy,
@@ -177,6 +207,16 @@ def inequality_check(
     def check() -> Measurement:
         res = adversarial_search(strategy, gap, max_examples=search_budget(budget), key=claim_id)
         if not res.violated:
+            stored = _stored_violation(claim_id, gap)
+            if stored is not None:
+                lhs, rhs = stored
+                return Measurement(
+                    "refuted",
+                    f"stored counterexample re-checked: lhs = {lhs:.6g} > rhs = {rhs:.6g}; "
+                    f"this run's search found no new one in {res.n_examples} examples",
+                    rel_path(COUNTEREXAMPLE_DIR / f"{claim_id}.json"),
+                    {"lhs": lhs, "rhs": rhs, "n_examples": res.n_examples, "stored": True},
+                )
             return Measurement(
                 "holds",
                 f"no violation of {what} in {res.n_examples} adversarial examples "

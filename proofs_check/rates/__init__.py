@@ -23,6 +23,16 @@ from .measures import (
     measure_thm3,
     measured,
 )
+from .network import (
+    NETWORK_EXPECTED,
+    NETWORK_PROFILES,
+    factor_comparison,
+    measure_network_factor,
+    measured_network_factor,
+    network_factor,
+    param_count,
+    synthetic_factor_fit,
+)
 from .sweeps import PROFILES, k_thresholds, near_tie_gap, near_tie_sweep
 
 __all__ = [
@@ -49,4 +59,12 @@ __all__ = [
     "lemma1_rate_fit",
     "search_lemma1",
     "recheck",
+    "NETWORK_EXPECTED",
+    "NETWORK_PROFILES",
+    "factor_comparison",
+    "measure_network_factor",
+    "measured_network_factor",
+    "network_factor",
+    "param_count",
+    "synthetic_factor_fit",
 ]
