@@ -6,16 +6,26 @@ matmul) are counted by ``torch.utils.flop_counter.FlopCounterMode``; the achieve
 is reported as a fraction of a large float32 matmul's rate measured in the same run with
 the same thread count. Figures are reported, not asserted.
 
+The FLOP count is checked against the analytic count of
+``lexi_deep.perf.lexisafe_step_matmul_flops`` (forward ``2 N d_in d_out`` per layer and
+member; backward the weight gradient of every layer and the input gradient of every layer
+but the first) and the run stops if they disagree.
+
 ``--compare`` times two implementations of the same step, alternating blocks of steps on
-the same trainer so that load from other processes hits both alike (medians reported):
+two trainers of the same seed so that load from other processes hits both alike (medians
+reported):
 
-* ``before``: the ensemble forward of commit 473b99e (``torch.matmul`` broadcasting, a
-  separate bias add, out-of-place ReLU) with glibc's default allocator settings;
-* ``after``: the current forward (one ``baddbmm`` per layer with the bias as accumulator,
-  in-place ReLU on the flattened member axis) with ``retain_freed_memory()`` (no
-  per-step page faults on large activations).
+* ``before``: the step as of the previous speed round: the ensemble forward with one
+  ``baddbmm`` per layer (the bias as the gemm's accumulator) and ``torch.optim.Adam`` with
+  its default (per-tensor, unfused) CPU implementation;
+* ``after``: the current step: ``bmm`` with the bias added in place on its output, and
+  ``Adam(fused=True)``.
 
-    python benchmarks/deep.py [--threads N] [--seconds S] [--json out.json] [--compare]
+Both use ``retain_freed_memory()``. On a machine shared with other jobs, use 1 thread or
+read ``lexi_deep/BENCHMARKS.md`` on OpenMP's spin-waiting first.
+
+    python benchmarks/deep.py [--threads N] [--seconds S] [--batches 256 2048]
+                              [--agents 1 16] [--json out.json] [--compare]
 """
 
 from __future__ import annotations
@@ -34,6 +44,7 @@ from lexi_deep import (
     LexiSafeConfig,
     ReplayBuffer,
     build_trainer,
+    lexisafe_step_matmul_flops,
     retain_freed_memory,
     sampling_generator,
 )
@@ -41,24 +52,37 @@ from lexi_deep import (
 _CURRENT_FORWARD = EnsembleMLP.forward
 
 
-def _legacy_forward(self: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
-    """``EnsembleMLP.forward`` as of commit 473b99e (the "before" of ``--compare``)."""
+def _baddbmm_forward(self: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
+    """``EnsembleMLP.forward`` of the previous round (the "before" of ``--compare``): the
+    bias as ``baddbmm``'s accumulator."""
+    lead = torch.broadcast_shapes(x.shape[:-2], self.members)
+    n = x.shape[-2]
+    h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
     last = len(self.layers) - 1
     for i, layer in enumerate(self.layers):
-        x = torch.matmul(x, layer.weight) + layer.bias.unsqueeze(-2)
+        w, b = layer.weight, layer.bias
+        if tuple(lead) != self.members:
+            w, b = w.expand(*lead, *w.shape[-2:]), b.expand(*lead, b.shape[-1])
+        h = torch.baddbmm(b.reshape(-1, 1, b.shape[-1]), h, w.reshape(-1, *w.shape[-2:]))
         if i < last:
-            x = torch.relu(x)
-    return x
+            h = torch.relu_(h)
+    return h.reshape(*lead, n, h.shape[-1])
 
 
 def set_variant(name: str) -> None:
-    """Switch the process to the ``before`` or ``after`` implementation."""
-    if name == "before":
-        EnsembleMLP.forward = _legacy_forward
-        retain_freed_memory(False)
-    else:
-        EnsembleMLP.forward = _CURRENT_FORWARD
-        retain_freed_memory(True)
+    """Switch the process to the ``before`` or ``after`` forward."""
+    EnsembleMLP.forward = _baddbmm_forward if name == "before" else _CURRENT_FORWARD
+
+
+def unfused_optimisers(tr) -> None:
+    """Give ``tr`` the previous round's optimisers: ``torch.optim.Adam`` unfused."""
+    tr.critic_opt = torch.optim.Adam(
+        tr.critic_opt.param_groups[0]["params"], lr=tr.config.critic_lr, fused=False
+    )
+    tr.policy_opts = [
+        torch.optim.Adam(tr.policy.parameters(), lr=tr.config.actor_lr, fused=False)
+        for _ in tr.policy_opts
+    ]
 
 
 OBS_DIM, ACT_DIM, N_DATA = 32, 4, 20_000
@@ -90,6 +114,16 @@ def dataset(K: int, rng: np.random.Generator) -> dict:
     }
 
 
+def checked_flops(counted: int, cfg: LexiSafeConfig, buf: ReplayBuffer, K: int) -> int:
+    """The counted FLOPs, after checking them against the analytic count."""
+    want = lexisafe_step_matmul_flops(
+        cfg, obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K
+    )
+    if counted != want:
+        raise SystemExit(f"FLOP count {counted} != analytic {want} for {cfg}")
+    return counted
+
+
 def bench(batch: int, K: int, B: int, seconds: float) -> dict:
     cfg = LexiSafeConfig(batch_size=batch, hidden=128, kappa=(1.0,) * K, n_agents=B)
     buf = ReplayBuffer(dataset(K, np.random.default_rng(0)))
@@ -100,7 +134,7 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
     tr.update(buf.sample(batch, g, B))  # warm-up
     with FlopCounterMode(display=False) as fc:
         tr.update(buf.sample(batch, g, B))
-    flops = fc.get_total_flops()
+    flops = checked_flops(fc.get_total_flops(), cfg, buf, K)
     n, t0 = 0, time.perf_counter()
     while n < 3 or time.perf_counter() - t0 < seconds:
         tr.update(buf.sample(batch, g, B))
@@ -120,28 +154,28 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
 
 
 def bench_compare(batch: int, K: int, B: int, seconds: float, reps: int = 3) -> list[dict]:
-    """Alternate ``before`` / ``after`` blocks on one trainer; one row per variant."""
+    """Alternate ``before`` / ``after`` blocks on two trainers of one seed; one row each."""
     cfg = LexiSafeConfig(batch_size=batch, hidden=128, kappa=(1.0,) * K, n_agents=B)
     buf = ReplayBuffer(dataset(K, np.random.default_rng(0)))
-    tr = build_trainer(
-        cfg, obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K
-    )
-    g = sampling_generator(0)
-    flops, times = {}, {"before": [], "after": []}
-    for v in times:
+    kw = dict(obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K)
+    trainers = {"before": build_trainer(cfg, **kw), "after": build_trainer(cfg, **kw)}
+    unfused_optimisers(trainers["before"])
+    gens = {v: sampling_generator(0) for v in trainers}
+    flops, times = {}, {v: [] for v in trainers}
+    for v, tr in trainers.items():
         set_variant(v)
-        tr.update(buf.sample(batch, g, B))  # warm-up
+        tr.update(buf.sample(batch, gens[v], B))  # warm-up
         with FlopCounterMode(display=False) as fc:
-            tr.update(buf.sample(batch, g, B))
-        flops[v] = fc.get_total_flops()
+            tr.update(buf.sample(batch, gens[v], B))
+        flops[v] = checked_flops(fc.get_total_flops(), cfg, buf, K)
     block = seconds / reps
     for _ in range(reps):
-        for v in times:
+        for v, tr in trainers.items():
             set_variant(v)
-            tr.update(buf.sample(batch, g, B))
+            tr.update(buf.sample(batch, gens[v], B))
             n, t0 = 0, time.perf_counter()
             while n < 2 or time.perf_counter() - t0 < block:
-                tr.update(buf.sample(batch, g, B))
+                tr.update(buf.sample(batch, gens[v], B))
                 n += 1
             times[v].append((time.perf_counter() - t0) / n)
     set_variant("after")
@@ -174,7 +208,7 @@ def main_compare(args: argparse.Namespace) -> None:
         f"{'GFLOP/st':>9} {'GFLOP/s':>8} {'frac':>6}"
     )
     rows = []
-    for batch, K, B in itertools.product([256, 2048], [1, 3], args.agents):
+    for batch, K, B in itertools.product(args.batches, [1, 3], args.agents):
         for r in bench_compare(batch, K, B, args.seconds):
             r["fraction_of_matmul"] = r["gflops"] / peak
             rows.append(r)
@@ -186,7 +220,7 @@ def main_compare(args: argparse.Namespace) -> None:
     peak_end = matmul_gflops()
     print(f"matmul again at the end: {peak_end:.1f} GFLOP/s")
     by = {(r["variant"], r["batch"], r["K"], r["B"]): r for r in rows}
-    for v, batch in itertools.product(("before", "after"), [256, 2048]):
+    for v, batch in itertools.product(("before", "after"), args.batches):
         for B in args.agents:
             r1, r3 = by[(v, batch, 1, B)], by[(v, batch, 3, B)]
             print(
@@ -221,32 +255,45 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--agents", type=int, nargs="+", default=[1, 16])
+    ap.add_argument("--batches", type=int, nargs="+", default=[256, 2048])
     ap.add_argument("--json", type=str, default=None)
     ap.add_argument("--compare", action="store_true", help="before / after the speed fixes")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    retain_freed_memory()
     if args.compare:
         main_compare(args)
         return
-    retain_freed_memory()
-    peak = matmul_gflops()
-    print(f"threads {args.threads}; float32 2048^3 matmul: {peak:.1f} GFLOP/s")
+    # The reference is measured before every row and the best of all of them is used: this
+    # machine's attainable matmul rate varies by 2x from minute to minute (a shared VM), and
+    # the best one bounds what the trainer could reach (a conservative fraction).
+    refs = [matmul_gflops()]
+    print(f"threads {args.threads}; float32 2048^3 matmul: {refs[0]:.1f} GFLOP/s (first)")
     rows = []
     hdr = (
         f"{'batch':>6} {'K':>2} {'B':>3} {'steps/s':>9} {'ms/agent':>9} {'GFLOP/st':>9} "
         f"{'GFLOP/s':>8} {'frac':>6}"
     )
     print(hdr)
-    for batch, K, B in itertools.product([256, 2048], [1, 3], args.agents):
+    for batch, K, B in itertools.product(args.batches, [1, 3], args.agents):
+        refs.append(matmul_gflops(seconds=0.5))
         r = bench(batch, K, B, args.seconds)
-        r["fraction_of_matmul"] = r["gflops"] / peak
+        r["matmul_gflops_before"] = refs[-1]
+        r["fraction_of_matmul"] = r["gflops"] / refs[-1]
         rows.append(r)
         print(
             f"{batch:>6} {K:>2} {B:>3} {r['steps_per_s']:>9.2f} {r['ms_per_agent_step']:>9.2f} "
             f"{r['gflop_per_step']:>9.3f} {r['gflops']:>8.1f} {r['fraction_of_matmul']:>6.2f}"
         )
+    peak = max(refs)
+    print(f"matmul reference over the run: min {min(refs):.1f}, max {peak:.1f} GFLOP/s")
+    print("fraction of the best reference of the run (frac above: of the one just before):")
+    for r in rows:
+        r["fraction_of_best_matmul"] = r["gflops"] / peak
+        frac = r["fraction_of_best_matmul"]
+        print(f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {frac:.2f}")
     by = {(r["batch"], r["K"], r["B"]): r for r in rows}
-    for batch, B in itertools.product([256, 2048], args.agents):
+    for batch, B in itertools.product(args.batches, args.agents):
         r1, r3 = by[(batch, 1, B)], by[(batch, 3, B)]
         print(
             f"batch {batch} B {B}: time(K=3)/time(K=1) = "

@@ -28,7 +28,7 @@ from .networks import (
     GaussianPolicy,
     soft_update,
 )
-from .perf import retain_freed_memory
+from .perf import lexisafe_step_matmul_flops, retain_freed_memory
 from .trainers import (
     ALGORITHMS,
     BCTrainer,
@@ -71,6 +71,7 @@ __all__ = [
     "evaluate_tabular",
     "expectile_loss",
     "lagrange_update",
+    "lexisafe_step_matmul_flops",
     "mean_and_se",
     "load_checkpoint",
     "policy_table",

@@ -1,8 +1,8 @@
 """Networks: stacked-parameter ensemble MLPs, the critics, and the two policy families.
 
 An ensemble holds one parameter tensor per layer of shape ``(*members, in, out)``; a forward
-pass is one batched ``baddbmm`` per layer over all members (bias fused as the accumulator),
-never a Python loop over members. Critics stack the reward and all K costs (and the twin
+pass is one batched ``bmm`` per layer over all members (the bias added in place on its
+output), never a Python loop over members. Critics stack the reward and all K costs (and the twin
 copies, and the B agents) as members; the policy stacks the B agents.
 """
 
@@ -43,15 +43,15 @@ class EnsembleLinear(nn.Module):
         self.members = tuple(members)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """One ``baddbmm`` over the flattened members: the bias is the gemm's accumulator
-        (no separate broadcast add), and an input shared by several members (a broadcast
-        axis of size 1) is expanded once, not per layer."""
+        """One ``bmm`` over the flattened members, then the bias added in place on its
+        output (see ``EnsembleMLP.forward`` for why not ``baddbmm``); an input shared by
+        several members (a broadcast axis of size 1) is expanded, not copied."""
         *_, n_in, n_out = self.weight.shape
         lead = torch.broadcast_shapes(x.shape[:-2], self.members)
         x3 = x.expand(*lead, *x.shape[-2:]).reshape(-1, x.shape[-2], n_in)
         w3 = self.weight.expand(*lead, n_in, n_out).reshape(-1, n_in, n_out)
         b3 = self.bias.expand(*lead, n_out).reshape(-1, 1, n_out)
-        return torch.baddbmm(b3, x3, w3).reshape(*lead, x.shape[-2], n_out)
+        return torch.bmm(x3, w3).add_(b3).reshape(*lead, x.shape[-2], n_out)
 
 
 class EnsembleMLP(nn.Module):
@@ -77,8 +77,16 @@ class EnsembleMLP(nn.Module):
         """``x`` broadcastable to ``(*members, N, in_dim)`` -> ``(*members, N, out_dim)``.
 
         Runs on the flattened member axis throughout: one ``expand`` of a shared input, then
-        per layer one ``baddbmm`` and an in-place ReLU on its (non-view) output, so autograd
-        keeps no extra copies; one reshape at the end."""
+        per layer one ``bmm``, the bias added in place on its (fresh, non-view) output and an
+        in-place ReLU, so autograd keeps no extra copies; one reshape at the end.
+
+        Why ``bmm`` + in-place bias and not ``baddbmm(bias, ...)``: ``baddbmm`` first copies
+        the broadcast bias into its freshly allocated output (a cold-memory write of the
+        whole activation) and the gemm then reads it back; the in-place add runs on the
+        gemm's output. Measured 4-11% off a whole training step at batch 2048 (1 and 2
+        threads; ``lexi_deep/BENCHMARKS.md``); bit-for-bit the same result at hidden 128 (one
+        rounding of ``sum + bias`` either way; at larger widths MKL's k-blocking may add the
+        bias at a different point of the sum, a rounding-level difference)."""
         lead = torch.broadcast_shapes(x.shape[:-2], self.members)
         n = x.shape[-2]
         h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
@@ -87,9 +95,9 @@ class EnsembleMLP(nn.Module):
             w, b = layer.weight, layer.bias
             if tuple(lead) != self.members:
                 w, b = w.expand(*lead, *w.shape[-2:]), b.expand(*lead, b.shape[-1])
-            h = torch.baddbmm(b.reshape(-1, 1, b.shape[-1]), h, w.reshape(-1, *w.shape[-2:]))
+            h = torch.bmm(h, w.reshape(-1, *w.shape[-2:])).add_(b.reshape(-1, 1, b.shape[-1]))
             if i < last:
-                h = torch.relu_(h)  # in place: baddbmm's backward does not need its output
+                h = torch.relu_(h)  # in place: bmm's and add's backward need not its output
         return h.reshape(*lead, n, h.shape[-1])
 
     def member(self, index: tuple[int, ...]) -> nn.Sequential:

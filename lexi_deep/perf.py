@@ -1,4 +1,5 @@
-"""Process-level performance settings for CPU training (opt-in)."""
+"""Performance helpers: process-level settings for CPU training (opt-in) and the analytic
+matmul FLOP count of a training step (the benchmark's denominator check)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import ctypes
 import ctypes.util
 import sys
 
-__all__ = ["retain_freed_memory"]
+__all__ = ["retain_freed_memory", "lexisafe_step_matmul_flops"]
 
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
 _DEFAULT_TRIM, _DEFAULT_MMAP_MAX = 128 * 1024, 65536
@@ -33,3 +34,37 @@ def retain_freed_memory(enable: bool = True) -> bool:
         return False
     mmap_max, trim = (0, 2**31 - 1) if enable else (_DEFAULT_MMAP_MAX, _DEFAULT_TRIM)
     return bool(mallopt(_M_MMAP_MAX, mmap_max)) and bool(mallopt(_M_TRIM_THRESHOLD, trim))
+
+
+def _mlp_matmul_flops(dims: list[int]) -> tuple[int, int]:
+    """Per sample and member: (forward, backward) matmul FLOPs of an MLP with layer widths
+    ``dims``. Forward ``2 d_i d_{i+1}`` per layer; backward the weight gradient (the same
+    again) for every layer plus the input gradient for every layer but the first (the data
+    needs no gradient, and autograd does not compute it)."""
+    layers = [2 * a * b for a, b in zip(dims[:-1], dims[1:], strict=True)]
+    return sum(layers), sum(layers) + sum(layers[1:])
+
+
+def lexisafe_step_matmul_flops(
+    config, *, obs_dim: int, action_dim: int, discrete: bool, n_costs: int
+) -> int:
+    """Matmul FLOPs of one ``LexiSafeTrainer.update`` (interleaved schedule: all K + 1 policy
+    phases; sequential: one), counted analytically from the architecture.
+
+    Per step: Q (members ``G x T x (1 + K)``) runs forward twice (target, online) and
+    backward once; V (members ``G x (1 + K)``) forward three times (``V(s')``, ``V(s)``,
+    ``V(s)`` after the step) and backward once; the policy (members ``G``) forward and
+    backward once per phase. Discrete critics output all A action values. The benchmark
+    checks this against ``torch.utils.flop_counter.FlopCounterMode``.
+    """
+    G, M, N = config.n_agents, 1 + n_costs, config.batch_size
+    T = 2 if config.twin_critics else 1
+    hid = [config.hidden] * config.n_layers
+    q_f, q_b = _mlp_matmul_flops(
+        [obs_dim if discrete else obs_dim + action_dim, *hid, action_dim if discrete else 1]
+    )
+    v_f, v_b = _mlp_matmul_flops([obs_dim, *hid, 1])
+    p_f, p_b = _mlp_matmul_flops([obs_dim, *hid, action_dim])
+    phases = n_costs + 1 if config.schedule == "interleaved" else 1
+    per_sample = G * T * M * (2 * q_f + q_b) + G * M * (3 * v_f + v_b) + G * phases * (p_f + p_b)
+    return int(N * per_sample)

@@ -15,6 +15,10 @@ Implementation choices the paper leaves open (each documented where it is made):
 - Twin critics: the reward takes the min over its two Q networks, each cost the max
   (pessimistic for both).
 - One Adam state per policy phase (phase j's step is its own SGD step in the algorithms).
+- Each policy phase runs its own forward pass: Algorithms 1 and 2 update theta after each
+  phase (``theta <- theta - nu grad L_j(theta)``) and the next phase's gradient is taken at
+  the updated theta, so one shared forward would compute a different algorithm (the
+  simultaneous-gradient variant). The K + 1 policy forwards are counted in the benchmark.
 - tilde C_j starts at the first batch estimate C_hat_j (the paper gives no initial value).
 - Every lambda_j is updated every step, in both schedules.
 """
@@ -62,6 +66,16 @@ class NonFiniteLossError(FloatingPointError):
         self.loss, self.step, self.value, self.checkpoint = loss, step, value, checkpoint
 
 
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """The optimiser of every trainer: ``torch.optim.Adam`` (default betas and eps) with
+    ``fused=True``, one kernel per parameter tensor for the whole update instead of about ten
+    element-wise ops. The update rule is Adam's; the fused kernel rounds differently in the
+    last bits (parameters 1e-8 apart after 20 steps at hidden 128, measured against
+    ``fused=False``). Measured about 5% off a training step at batch 2048
+    (``lexi_deep/BENCHMARKS.md``)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
 def _check(name: str, loss: torch.Tensor, step: int) -> float:
     value = float(loss.detach())
     if not torch.isfinite(loss.detach()):
@@ -76,7 +90,7 @@ class BCTrainer:
     def __init__(self, config: LexiSafeConfig, policy: torch.nn.Module):
         self.config = config
         self.policy = policy
-        self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.actor_lr)
+        self.policy_opt = _adam(policy.parameters(), config.actor_lr)
         self.step = 0
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -114,12 +128,11 @@ class IQLTrainer:
         self.config = config
         self.policy = policy
         self.critics = critics
-        self.critic_opt = torch.optim.Adam(
-            list(critics.q.parameters()) + list(critics.v.parameters()), lr=config.critic_lr
+        self.critic_opt = _adam(
+            list(critics.q.parameters()) + list(critics.v.parameters()), config.critic_lr
         )
         self.policy_opts = [
-            torch.optim.Adam(policy.parameters(), lr=config.actor_lr)
-            for _ in range(self.n_policy_phases)
+            _adam(policy.parameters(), config.actor_lr) for _ in range(self.n_policy_phases)
         ]
         M = critics.n_objectives
         self.xi = torch.tensor([config.xi_reward] + [config.xi_cost] * (M - 1))

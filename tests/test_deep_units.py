@@ -17,6 +17,7 @@ from lexi_deep import (
     LexiSafeConfig,
     ReplayBuffer,
     awr_loss,
+    build_trainer,
     cost_phase_policy_loss,
     episodic_to_value_threshold,
     expectile_loss,
@@ -361,3 +362,66 @@ def test_retain_freed_memory_switches_and_restores():
     applied = retain_freed_memory(True)
     assert isinstance(applied, bool)
     assert retain_freed_memory(False) == applied
+
+
+def _synthetic_buffer(K: int, discrete: bool, rng: np.random.Generator) -> ReplayBuffer:
+    n, d = 64, 5
+    obs = rng.normal(size=(n, d)).astype(np.float32)
+    act = rng.integers(0, 3, n) if discrete else np.tanh(rng.normal(size=(n, 2)))
+    return ReplayBuffer(
+        {
+            "observations": obs,
+            "actions": act,
+            "rewards": rng.random(n),
+            "costs": rng.random((n, K)),
+            "next_observations": np.roll(obs, 1, 0),
+            "terminals": np.zeros(n, bool),
+            "timeouts": np.zeros(n, bool),
+        }
+    )
+
+
+@pytest.mark.parametrize(
+    "K, B, discrete, twin, n_layers, schedule",
+    [
+        (1, 1, False, True, 2, "interleaved"),
+        (3, 2, False, False, 1, "interleaved"),
+        (2, 3, True, True, 3, "interleaved"),
+        (2, 2, True, False, 2, "sequential"),
+    ],
+)
+def test_analytic_step_flops_equal_the_counted_matmuls(
+    K, B, discrete, twin, n_layers, schedule, monkeypatch
+):
+    """The benchmark's denominator: FLOPs of every forward and backward matmul of a step."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    import lexi_deep.perf as perf
+    from lexi_deep.perf import lexisafe_step_matmul_flops
+
+    buf = _synthetic_buffer(K, discrete, np.random.default_rng(K))
+    cfg = LexiSafeConfig(
+        batch_size=16,
+        hidden=8,
+        n_layers=n_layers,
+        kappa=(1.0,) * K,
+        n_agents=B,
+        twin_critics=twin,
+        schedule=schedule,
+    )
+    kw = dict(obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=discrete, n_costs=K)
+    tr = build_trainer(cfg, **kw)
+    g = torch.Generator().manual_seed(0)
+    tr.update(buf.sample(16, g, B))
+    with FlopCounterMode(display=False) as fc:
+        tr.update(buf.sample(16, g, B))
+    assert fc.get_total_flops() == lexisafe_step_matmul_flops(cfg, **kw)
+    assert perf._mlp_matmul_flops([4, 8, 2]) == (2 * (32 + 16), 2 * (32 + 16) + 2 * 16)
+
+    # negative control: also counting the first layer's input gradient overcounts
+    def all_input_grads(dims):
+        f = sum(2 * a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
+        return f, 2 * f
+
+    monkeypatch.setattr(perf, "_mlp_matmul_flops", all_input_grads)
+    assert fc.get_total_flops() < lexisafe_step_matmul_flops(cfg, **kw)
