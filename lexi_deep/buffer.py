@@ -17,16 +17,6 @@ from lexi_tabular.errors import InvalidDatasetError
 
 __all__ = ["Batch", "ReplayBuffer", "get_field", "trajectory_ids", "safe_trajectory_mask"]
 
-DSRL_KEYS = (
-    "observations",
-    "actions",
-    "rewards",
-    "costs",
-    "next_observations",
-    "terminals",
-    "timeouts",
-)
-
 
 class Batch(NamedTuple):
     """A minibatch for G agents: every field has leading shape ``(G, N)``."""

@@ -53,8 +53,8 @@ __all__ = [
     "REQUIRED_KEYS",
 ]
 
-#: Keys every dataset holds (DSRL layout plus the tabular integer states).
-REQUIRED_KEYS = (
+#: The DSRL layout: one transition per row (DESIGN.md, "Offline datasets").
+DSRL_KEYS = (
     "observations",
     "actions",
     "rewards",
@@ -62,9 +62,9 @@ REQUIRED_KEYS = (
     "next_observations",
     "terminals",
     "timeouts",
-    "states",
-    "next_states",
 )
+#: Keys every tabular dataset holds (the DSRL layout plus the integer states).
+REQUIRED_KEYS = DSRL_KEYS + ("states", "next_states")
 _OPTIONAL_ARRAYS = ("initial_states", "behaviour_policy")
 
 
