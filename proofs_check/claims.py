@@ -574,6 +574,11 @@ CLAIMS: tuple[Claim, ...] = (
         "issue 7",
         "inconsistent",
         _rate("cor1.k_scaling"),
+        condition="one garnet family, K = 1..4, thresholds by the rule fixed in advance "
+        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's seed count was raised "
+        "from 8 (inconclusive, 1.47 [0.51, 2.60]) to 24 after the 8-seed result was seen and "
+        "before the 24-seed one; the growth follows the optimum's sum of cost multipliers, "
+        "which the corollary's bound leaves out",
     ),
     Claim(
         "def1.cmdp_as_lexicographic",
