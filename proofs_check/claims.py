@@ -272,7 +272,12 @@ CLAIMS: tuple[Claim, ...] = (
         inequality_check("lemma1.eq20", lemma_setting(), steps.gap_eq20),
         condition="holds iff max res^2 <= C E_{d^{pi_b}}[res^2]; sufficient: C >= "
         "1/min_{s,a} d^{pi_b}(s,a). What assumption_1 does give is the d^pi-weighted form "
-        "(lemma1.eq20_corrected).",
+        "(lemma1.eq20_corrected). C is read per policy (assumption_1's C for the pi being "
+        "evaluated); under the class-wide reading (one C for every policy considered, e.g. "
+        "the sup over deterministic policies) the stored minimal example is an equality, "
+        "while a 2-state instance (gamma 0.5, P(s1|s0) = 0.1, pi = pi_b uniform, Q_hat off by "
+        "1 at (s1, a1)) violates both readings: lhs 1.0 vs rhs 0.024 / 0.049 (second "
+        "reading, review of the first session).",
     ),
     Claim(
         "lemma1.eq20_corrected",
@@ -475,7 +480,10 @@ CLAIMS: tuple[Claim, ...] = (
         "refuted",
         inequality_check("thm1.factor2", comparator_setting(pi_safe="awr"), steps.gap_factor2),
         condition="holds for pi_safe greedy in Q_hat (thm1.factor2.greedy), i.e. beta -> inf"
-        " with an unrestricted argmin; a finite beta leaves a gap even with Q_hat = Q*",
+        " with an unrestricted argmin; a finite beta leaves a gap even with Q_hat = Q*. "
+        "The comparator pi* has no KL ball: in the stored 1-state example AWR with beta = 1 is "
+        "itself the KL-restricted optimum at eps = KL(pi_safe || pi_b) = 0.0136, so the gap "
+        "needs eps larger than that (the paper fixes no eps)",
     ),
     Claim(
         "thm1.factor2.greedy",
@@ -513,7 +521,9 @@ CLAIMS: tuple[Claim, ...] = (
         inequality_check(
             "thm2.factor2", comparator_setting(nu="r", pi_safe="awr"), steps.gap_factor2
         ),
-        condition="holds for pi_perf greedy in Q_hat_r (thm2.factor2.greedy)",
+        condition="holds for pi_perf greedy in Q_hat_r (thm2.factor2.greedy). As for "
+        "thm1.factor2, the comparator has no KL ball: in the stored 1-state example AWR is the "
+        "KL-restricted optimum at eps = 0.0440",
     ),
     Claim(
         "thm2.factor2.greedy",
@@ -578,7 +588,11 @@ CLAIMS: tuple[Claim, ...] = (
         "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's seed count was raised "
         "from 8 (inconclusive, 1.47 [0.51, 2.60]) to 24 after the 8-seed result was seen and "
         "before the 24-seed one; the growth follows the optimum's sum of cost multipliers, "
-        "which the corollary's bound leaves out",
+        "which the corollary's bound leaves out. K here is the number of costs; the paper's K "
+        "counts phases (costs + 1), under which the claimed local slope over 1..4 costs is "
+        "ln(5/2)/ln(4) = 0.66 rather than 1 (the headline stays inconsistent; the paper regime's "
+        "0.48 [0.25, 0.69] would straddle it). An O(K) bound with an unknown constant is not "
+        "refuted by four K values: this is local-exponent evidence",
     ),
     Claim(
         "def1.cmdp_as_lexicographic",
@@ -591,7 +605,10 @@ CLAIMS: tuple[Claim, ...] = (
         "holds",
         _def1,
         condition="as printed the later stages range over {J_c <= kappa}, so the sequence "
-        "is the CMDP; the 'strict hierarchical priority' reading (argmin sets) is not",
+        "is the CMDP; the 'strict hierarchical priority' reading (argmin sets) is not. This "
+        "'holds' is definitional (the check compares two exact solvers of the same program "
+        "and cannot fail for a correct solver); the informative part is the strict-priority "
+        "gap in the figure. eq_2 is printed per state (V_c(s) <= kappa), read here as J_c",
     ),
     Claim(
         "alg.loss_signs",
@@ -604,6 +621,9 @@ CLAIMS: tuple[Claim, ...] = (
         "order change on tabular logits at log pi_b",
         "refuted",
         _loss_signs,
+        condition="lambda = 0: the sign of the printed cost-penalty term (+lam A^c in the "
+        "lambda_update display, -lam A^c under eq_11's descent) is not exercised by this "
+        "check; docs/paper_notes.md lists it",
     ),
     Claim(
         "alg.lambda_update",
@@ -615,6 +635,10 @@ CLAIMS: tuple[Claim, ...] = (
         "exact critics, pi = pi_b, data law d^{pi_b}",
         "refuted",
         _lambda_update,
+        condition="reads Algorithm 2 line 9 (batch mean of V^c_eta over dataset states); "
+        "if Algorithm 1's C_hat(tau) were the empirical discounted return of dataset "
+        "trajectories it would be unbiased for J_c(pi_b), but under either reading it does "
+        "not depend on the policy being trained",
     ),
     Claim(
         "alg.fixed_point",
@@ -636,7 +660,12 @@ CLAIMS: tuple[Claim, ...] = (
         ),
         condition="holds (on these instances) only in the limit regime with closed-form "
         "extraction and a closed-loop lambda (alg.fixed_point.limit); with the paper's "
-        "lambda estimate lambda_inf is 0 or inf by the sign of a data constant",
+        "lambda estimate lambda_inf is 0 or inf by the sign of a data constant. Caveat (review "
+        "of the first session): the comparator has no KL ball, so the slack cases with "
+        "lambda_inf = 0 fail by AWR's beta = 1 proximity alone (against KLBall(pi_b, eps) at "
+        "the limit policy's own KL, 0.0129, the gap is 5.8e-5); the lambda_inf = inf cases "
+        "(C_hat > kappa) fail against that reference too (K=1 seed 0 binding: 0.328), so the "
+        "verdict stands",
     ),
     Claim(
         "alg.fixed_point.limit",
@@ -809,7 +838,7 @@ CLAIMS = (
             "consistent",
             _network_check,
             condition="consistent with the upper bound, but the factor is not what drives the "
-            "error: wider nets lower it slightly, depth leaves it flat, the tabular estimation "
+            "error: flat in width (beyond width 8) and in depth; the tabular estimation "
             "error of the data sets the floor (one-hot states cap the effective capacity)",
         ),
         Claim(

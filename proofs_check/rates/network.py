@@ -136,13 +136,15 @@ NETWORK_PROFILES: dict[str, dict[str, Any]] = {
 }
 
 #: What the ci profile measured once the procedure above was fixed (the ledger's ``expected``):
-#: the headline verdict and the factor comparison of each headline fit (ci: width exponent
-#: -0.046 [-0.104, -0.006], depth exponent -0.0004 [-0.014, 0.011]; both CIs sit near 0, so
-#: the labels "opposite"/"flat" could swap on another platform's float rounding; the verdict,
-#: with CIs far below +1/2, cannot).
+#: the headline verdict and the factor comparison of each headline fit. First record: width
+#: exponent -0.046 [-0.104, -0.006] ("opposite"), depth -0.0004 [-0.014, 0.011] ("flat").
+#: Re-recorded after lexi_deep's layer changed from baddbmm to bmm + in-place bias and Adam
+#: to its fused form (same update, rounding-level differences that a training run amplifies):
+#: width -0.040 [-0.095, 0.0003] ("flat"), depth -0.011 [-0.020, 0.001] ("flat"). Both CIs sit
+#: at 0, so the labels can move with rounding; the verdict, with CIs far below +1/2, cannot.
 NETWORK_EXPECTED: dict[str, Any] = {
     "verdict": "consistent",
-    "width": "opposite",
+    "width": "flat",
     "depth": "flat",
 }
 
