@@ -140,6 +140,11 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
         tr.update(buf.sample(batch, g, B))
         n += 1
     dt = (time.perf_counter() - t0) / n
+    return _row(batch, K, B, dt, flops)
+
+
+def _row(batch: int, K: int, B: int, dt: float, flops: float) -> dict:
+    """One result row: a step of ``dt`` seconds doing ``flops`` matmul FLOPs."""
     return {
         "batch": batch,
         "K": K,
@@ -182,20 +187,7 @@ def bench_compare(batch: int, K: int, B: int, seconds: float, reps: int = 3) -> 
     rows = []
     for v, ts in times.items():
         dt = float(np.median(ts))
-        rows.append(
-            {
-                "variant": v,
-                "batch": batch,
-                "K": K,
-                "B": B,
-                "steps_per_s": 1 / dt,
-                "ms_per_step": 1e3 * dt,
-                "ms_per_agent_step": 1e3 * dt / B,
-                "gflop_per_step": flops[v] / 1e9,
-                "gflops": flops[v] / dt / 1e9,
-                "networks": B * (2 * (1 + K) + (1 + K) + 1),
-            }
-        )
+        rows.append({"variant": v, **_row(batch, K, B, dt, flops[v])})
     return rows
 
 
