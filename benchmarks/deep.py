@@ -11,18 +11,21 @@ The FLOP count is checked against the analytic count of
 member; backward the weight gradient of every layer and the input gradient of every layer
 but the first) and the run stops if they disagree.
 
-``--compare`` times two implementations of the same step, alternating blocks of steps on
-two trainers of the same seed so that load from other processes hits both alike (medians
-reported):
+``--compare`` times two implementations of the same step on two trainers of one seed,
+alternating single steps (each pair sees the same load from other processes); it reports
+the median step time of each and the median and quartiles of the per-pair time ratio:
 
-* ``before``: the step as of the previous speed round: the ensemble forward with one
-  ``baddbmm`` per layer (the bias as the gemm's accumulator) and ``torch.optim.Adam`` with
-  its default (per-tensor, unfused) CPU implementation;
-* ``after``: the current step: ``bmm`` with the bias added in place on its output, and
-  ``Adam(fused=True)``.
+* ``before``: the step of the second speed round: the ensemble MLP through autograd (one
+  ``bmm`` per layer over all members, bias added in place, in-place ReLU), the Gaussian
+  log-density through ``torch.distributions.Normal``, and one backward of
+  ``q_loss + v_loss`` after both critic forwards;
+* ``after``: the current step: the hand-written, member-blocked MLP forward and backward
+  (``lexi_deep.networks._EnsembleMLPFunction``), the written-out log-density, and Q's
+  backward before V's forward.
 
-Both use ``retain_freed_memory()``. On a machine shared with other jobs, use 1 thread or
-read ``lexi_deep/BENCHMARKS.md`` on OpenMP's spin-waiting first.
+Both compute the same parameters (checked after the run: equal to float32 rounding). Both use
+``retain_freed_memory()``. On a machine shared with other jobs, use 1 thread or read
+``lexi_deep/BENCHMARKS.md`` on OpenMP's spin-waiting first.
 
     python benchmarks/deep.py [--threads N] [--seconds S] [--batches 256 2048]
                               [--agents 1 16] [--json out.json] [--compare]
@@ -41,20 +44,22 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from lexi_deep import (
     EnsembleMLP,
+    GaussianPolicy,
+    IQLTrainer,
     LexiSafeConfig,
     ReplayBuffer,
     build_trainer,
     lexisafe_step_matmul_flops,
     retain_freed_memory,
     sampling_generator,
+    soft_update,
 )
+from lexi_deep.losses import expectile_loss, td_loss
 
-_CURRENT_FORWARD = EnsembleMLP.forward
 
-
-def _baddbmm_forward(self: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
-    """``EnsembleMLP.forward`` of the previous round (the "before" of ``--compare``): the
-    bias as ``baddbmm``'s accumulator."""
+def _autograd_forward(self: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
+    """``EnsembleMLP.forward`` of the second round (the ``before`` of ``--compare``): autograd
+    through one ``bmm`` per layer over all members."""
     lead = torch.broadcast_shapes(x.shape[:-2], self.members)
     n = x.shape[-2]
     h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
@@ -63,26 +68,54 @@ def _baddbmm_forward(self: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
         w, b = layer.weight, layer.bias
         if tuple(lead) != self.members:
             w, b = w.expand(*lead, *w.shape[-2:]), b.expand(*lead, b.shape[-1])
-        h = torch.baddbmm(b.reshape(-1, 1, b.shape[-1]), h, w.reshape(-1, *w.shape[-2:]))
+        h = torch.bmm(h, w.reshape(-1, *w.shape[-2:])).add_(b.reshape(-1, 1, b.shape[-1]))
         if i < last:
             h = torch.relu_(h)
     return h.reshape(*lead, n, h.shape[-1])
 
 
+def _distributions_log_prob(self: GaussianPolicy, obs: torch.Tensor, act: torch.Tensor):
+    """``GaussianPolicy.log_prob`` of the second round: through ``torch.distributions``."""
+    mean, std = self.mean_std(obs)
+    return torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
+
+
+def _one_backward_critic_step(self, batch):
+    """``IQLTrainer.critic_step`` of the second round: one backward of ``q_loss + v_loss``
+    after both forwards."""
+    cfg, crit = self.config, self.critics
+    signal = self.signals(batch)
+    with torch.no_grad():
+        v_next = crit.values(batch.next_obs)
+        q_t = crit.q_values(batch.obs, batch.act, target=True)
+        q_t = torch.cat([q_t[:, :, :1].amin(1), q_t[:, :, 1:].amax(1)], dim=1)
+    q = crit.q_values(batch.obs, batch.act)
+    q_loss = td_loss(
+        q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], cfg.gamma
+    ).mean(-1)
+    v = crit.values(batch.obs)
+    v_loss = expectile_loss(q_t - v, self.xi[:, None]).mean(-1)
+    q_sum, v_sum = q_loss.sum(), v_loss.sum()
+    info = {"q_loss": float(q_sum) / cfg.n_agents, "v_loss": float(v_sum) / cfg.n_agents}
+    self.critic_opt.zero_grad(set_to_none=True)
+    (q_sum + v_sum).backward()
+    self.critic_opt.step()
+    with torch.no_grad():
+        v_new = crit.values(batch.obs)
+        adv = q_t - v_new
+    soft_update(crit.q_target, crit.q, cfg.tau)
+    return adv, v_new, info
+
+
+_VARIANTS = {
+    "after": (EnsembleMLP.forward, GaussianPolicy.log_prob, IQLTrainer.critic_step),
+    "before": (_autograd_forward, _distributions_log_prob, _one_backward_critic_step),
+}
+
+
 def set_variant(name: str) -> None:
-    """Switch the process to the ``before`` or ``after`` forward."""
-    EnsembleMLP.forward = _baddbmm_forward if name == "before" else _CURRENT_FORWARD
-
-
-def unfused_optimisers(tr) -> None:
-    """Give ``tr`` the previous round's optimisers: ``torch.optim.Adam`` unfused."""
-    tr.critic_opt = torch.optim.Adam(
-        tr.critic_opt.param_groups[0]["params"], lr=tr.config.critic_lr, fused=False
-    )
-    tr.policy_opts = [
-        torch.optim.Adam(tr.policy.parameters(), lr=tr.config.actor_lr, fused=False)
-        for _ in tr.policy_opts
-    ]
+    """Switch the process to the ``before`` or ``after`` step."""
+    EnsembleMLP.forward, GaussianPolicy.log_prob, IQLTrainer.critic_step = _VARIANTS[name]
 
 
 OBS_DIM, ACT_DIM, N_DATA = 32, 4, 20_000
@@ -135,12 +168,15 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
     with FlopCounterMode(display=False) as fc:
         tr.update(buf.sample(batch, g, B))
     flops = checked_flops(fc.get_total_flops(), cfg, buf, K)
-    n, t0 = 0, time.perf_counter()
-    while n < 3 or time.perf_counter() - t0 < seconds:
+    steps, t_end = [], time.perf_counter() + seconds
+    while len(steps) < 3 or time.perf_counter() < t_end:
+        t0 = time.perf_counter()
         tr.update(buf.sample(batch, g, B))
-        n += 1
-    dt = (time.perf_counter() - t0) / n
-    return _row(batch, K, B, dt, flops)
+        steps.append(time.perf_counter() - t0)
+    row = _row(batch, K, B, float(np.mean(steps)), flops)  # the headline: the mean step
+    row["median_ms_per_step"] = 1e3 * float(np.median(steps))
+    row["n_steps"] = len(steps)
+    return row
 
 
 def _row(batch: int, K: int, B: int, dt: float, flops: float) -> dict:
@@ -158,13 +194,14 @@ def _row(batch: int, K: int, B: int, dt: float, flops: float) -> dict:
     }
 
 
-def bench_compare(batch: int, K: int, B: int, seconds: float, reps: int = 3) -> list[dict]:
-    """Alternate ``before`` / ``after`` blocks on two trainers of one seed; one row each."""
+def bench_compare(batch: int, K: int, B: int, pairs: int) -> list[dict]:
+    """``pairs`` alternating single steps of ``before`` and ``after`` on two trainers of one
+    seed; one row each (median step time), plus the per-pair ratio after / before and the
+    largest parameter difference between the two trainers at the end."""
     cfg = LexiSafeConfig(batch_size=batch, hidden=128, kappa=(1.0,) * K, n_agents=B)
     buf = ReplayBuffer(dataset(K, np.random.default_rng(0)))
     kw = dict(obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K)
     trainers = {"before": build_trainer(cfg, **kw), "after": build_trainer(cfg, **kw)}
-    unfused_optimisers(trainers["before"])
     gens = {v: sampling_generator(0) for v in trainers}
     flops, times = {}, {v: [] for v in trainers}
     for v, tr in trainers.items():
@@ -172,22 +209,36 @@ def bench_compare(batch: int, K: int, B: int, seconds: float, reps: int = 3) -> 
         tr.update(buf.sample(batch, gens[v], B))  # warm-up
         with FlopCounterMode(display=False) as fc:
             tr.update(buf.sample(batch, gens[v], B))
-        flops[v] = checked_flops(fc.get_total_flops(), cfg, buf, K)
-    block = seconds / reps
-    for _ in range(reps):
+        flops[v] = fc.get_total_flops()
+    checked_flops(flops["after"], cfg, buf, K)
+    for _ in range(pairs):
         for v, tr in trainers.items():
             set_variant(v)
-            tr.update(buf.sample(batch, gens[v], B))
-            n, t0 = 0, time.perf_counter()
-            while n < 2 or time.perf_counter() - t0 < block:
-                tr.update(buf.sample(batch, gens[v], B))
-                n += 1
-            times[v].append((time.perf_counter() - t0) / n)
+            b = buf.sample(batch, gens[v], B)
+            t0 = time.perf_counter()
+            tr.update(b)
+            times[v].append(time.perf_counter() - t0)
     set_variant("after")
+    diff = max(
+        float((p - q).abs().max())
+        for p, q in zip(
+            [*trainers["before"].policy.parameters(), *trainers["before"].critics.parameters()],
+            [*trainers["after"].policy.parameters(), *trainers["after"].critics.parameters()],
+            strict=True,
+        )
+    )
+    ratio = np.array(times["after"]) / np.array(times["before"])
     rows = []
     for v, ts in times.items():
-        dt = float(np.median(ts))
-        rows.append({"variant": v, **_row(batch, K, B, dt, flops[v])})
+        # the same work for both: the "after" count (the rank-one products of "before" are
+        # matmuls there, uncounted here; see lexi_deep.perf)
+        rows.append({"variant": v, **_row(batch, K, B, float(np.median(ts)), flops["after"])})
+    rows[-1].update(
+        ratio_median=float(np.median(ratio)),
+        ratio_q1=float(np.percentile(ratio, 25)),
+        ratio_q3=float(np.percentile(ratio, 75)),
+        max_param_diff=diff,
+    )
     return rows
 
 
@@ -201,7 +252,7 @@ def main_compare(args: argparse.Namespace) -> None:
     )
     rows = []
     for batch, K, B in itertools.product(args.batches, [1, 3], args.agents):
-        for r in bench_compare(batch, K, B, args.seconds):
+        for r in bench_compare(batch, K, B, args.pairs):
             r["fraction_of_matmul"] = r["gflops"] / peak
             rows.append(r)
             print(
@@ -209,6 +260,11 @@ def main_compare(args: argparse.Namespace) -> None:
                 f"{r['ms_per_agent_step']:>9.2f} {r['gflop_per_step']:>9.3f} "
                 f"{r['gflops']:>8.1f} {r['fraction_of_matmul']:>6.2f}"
             )
+        print(
+            f"        after / before per pair: median {r['ratio_median']:.3f} "
+            f"[{r['ratio_q1']:.3f}, {r['ratio_q3']:.3f}]; max |param diff| "
+            f"{r['max_param_diff']:.1e}"
+        )
     peak_end = matmul_gflops()
     print(f"matmul again at the end: {peak_end:.1f} GFLOP/s")
     by = {(r["variant"], r["batch"], r["K"], r["B"]): r for r in rows}
@@ -250,6 +306,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[256, 2048])
     ap.add_argument("--json", type=str, default=None)
     ap.add_argument("--compare", action="store_true", help="before / after the speed fixes")
+    ap.add_argument("--pairs", type=int, default=30, help="--compare: alternating step pairs")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     retain_freed_memory()
@@ -282,8 +339,13 @@ def main() -> None:
     print("fraction of the best reference of the run (frac above: of the one just before):")
     for r in rows:
         r["fraction_of_best_matmul"] = r["gflops"] / peak
+        med = r["gflop_per_step"] / (r["median_ms_per_step"] / 1e3) / peak
+        r["fraction_of_best_matmul_median_step"] = med
         frac = r["fraction_of_best_matmul"]
-        print(f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {frac:.2f}")
+        print(
+            f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {frac:.2f} "
+            f"(median step instead of the mean: {med:.2f}; {r['n_steps']} steps)"
+        )
     by = {(r["batch"], r["K"], r["B"]): r for r in rows}
     for batch, B in itertools.product(args.batches, args.agents):
         r1, r3 = by[(batch, 1, B)], by[(batch, 3, B)]

@@ -1,9 +1,27 @@
 """Networks: stacked-parameter ensemble MLPs, the critics, and the two policy families.
 
 An ensemble holds one parameter tensor per layer of shape ``(*members, in, out)``; a forward
-pass is one batched ``bmm`` per layer over all members (the bias added in place on its
-output), never a Python loop over members. Critics stack the reward and all K costs (and the twin
-copies, and the B agents) as members; the policy stacks the B agents.
+pass is one batched ``bmm`` per layer over a block of members (the bias added in place on its
+output), never a Python loop over single members. Critics stack the reward and all K costs (and
+the twin copies, and the B agents) as members; the policy stacks the B agents.
+
+The MLP's forward and backward are written out by hand (``_EnsembleMLPFunction``) rather than
+left to autograd, for speed on CPU (``lexi_deep/BENCHMARKS.md``, third round):
+
+* members are processed in blocks whose activations fit in a core's L2 cache
+  (``ACTIVATION_BLOCK_BYTES``), all layers of one block before the next, in the forward and
+  in the backward, so a layer reads its input while it is still in cache;
+* a one-unit output layer (every critic of a continuous task) takes its input gradient as a
+  broadcast product ``g * w^T`` instead of a rank-1 ``bmm`` (which MKL ran at 3 GFLOP/s), and
+  its weight gradient as ``g^T h`` rather than ``h^T g`` (the same dot products; 15 vs 76 us
+  for two members at batch 2048);
+* the ReLU backward writes into the incoming gradient instead of a fresh tensor.
+
+The arithmetic is autograd's up to the order of a few sums (the same products, the same
+``threshold_backward``; a one-unit layer's weight gradient and the bias gradients of a block
+may round differently in the last bits): ``tests/test_deep_units.py`` compares every gradient
+with autograd through the plain formula, and ``torch.autograd.gradcheck`` checks it in
+float64.
 """
 
 from __future__ import annotations
@@ -12,6 +30,7 @@ import math
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 __all__ = [
     "EnsembleLinear",
@@ -20,7 +39,99 @@ __all__ = [
     "CategoricalPolicy",
     "GaussianPolicy",
     "soft_update",
+    "ACTIVATION_BLOCK_BYTES",
 ]
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+ACTIVATION_BLOCK_BYTES = 2 * 2**20
+"""Members are run in blocks whose widest activation takes at most this many bytes (and at
+least one member per block). 2 MiB: half the 4 MiB L2 cache of a core of the project's
+machine, so that a layer's input and output fit together; 1, 2, 4 MiB and no blocking were
+measured (``lexi_deep/BENCHMARKS.md``)."""
+
+
+def _member_blocks(m: int, n: int, width: int, itemsize: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` ranges over ``m`` members, each block's ``n x width`` activations
+    within ``ACTIVATION_BLOCK_BYTES``."""
+    per = max(1, ACTIVATION_BLOCK_BYTES // max(1, n * width * itemsize))
+    return [(a, min(m, a + per)) for a in range(0, m, per)]
+
+
+def _forward_no_grad(x: torch.Tensor, ws: list, bs: list) -> torch.Tensor:
+    """The MLP on ``x`` ``(m, N, d)`` without keeping activations (no autograd graph)."""
+    m, n = x.shape[0], x.shape[1]
+    out = x.new_empty(m, n, ws[-1].shape[-1])
+    for a, b in _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size()):
+        h = x[a:b]
+        for w, bias in zip(ws[:-1], bs[:-1], strict=True):
+            h = torch.bmm(h, w[a:b]).add_(bias[a:b].unsqueeze(1)).relu_()
+        torch.bmm(h, ws[-1][a:b], out=out[a:b]).add_(bs[-1][a:b].unsqueeze(1))
+    return out
+
+
+class _EnsembleMLPFunction(torch.autograd.Function):
+    """``relu(... relu(x W_1 + b_1) ...) W_L + b_L`` per member, forward and backward by hand.
+
+    Inputs: ``x`` ``(m, N, d)`` (may be an expanded view), then ``W_1, b_1, ..., W_L, b_L``
+    with ``W_i`` ``(m, d_i, d_{i+1})`` and ``b_i`` ``(m, d_{i+1})``. Saves the post-ReLU
+    activations (the ReLU mask is ``h > 0``, as autograd's own ``relu_`` backward uses it).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
+        ws, bs = params[0::2], params[1::2]
+        m, n = x.shape[0], x.shape[1]
+        hs = [x.new_empty(m, n, w.shape[-1]) for w in ws[:-1]]
+        out = x.new_empty(m, n, ws[-1].shape[-1])
+        blocks = _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size())
+        for a, b in blocks:
+            h = x[a:b]
+            for i in range(len(ws) - 1):
+                torch.bmm(h, ws[i][a:b], out=hs[i][a:b]).add_(bs[i][a:b].unsqueeze(1)).relu_()
+                h = hs[i][a:b]
+            torch.bmm(h, ws[-1][a:b], out=out[a:b]).add_(bs[-1][a:b].unsqueeze(1))
+        ctx.save_for_backward(x, *hs, *ws)
+        ctx.blocks = blocks
+        return out
+
+    @staticmethod
+    def _relu_backward(g: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """``g * (h > 0)``, written into ``g`` (autograd's ``relu_`` backward, in place)."""
+        return torch.ops.aten.threshold_backward.grad_input(g, h, 0, grad_input=g)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_out: torch.Tensor):
+        saved = ctx.saved_tensors
+        L = (len(saved) + 1) // 2
+        x, hs, ws = saved[0], saved[1:L], saved[L:]
+        gws = [torch.empty_like(w) for w in ws]
+        gbs = [w.new_empty(w.shape[0], w.shape[-1]) for w in ws]
+        gx = x.new_empty(x.shape) if ctx.needs_input_grad[0] else None
+        g_out = g_out.contiguous()
+        for a, b in reversed(ctx.blocks):  # the last block forward is the likeliest in cache
+            g = g_out[a:b]
+            for i in reversed(range(L)):
+                inp = x[a:b] if i == 0 else hs[i - 1][a:b]
+                torch.sum(g, 1, out=gbs[i][a:b])
+                if g.shape[-1] == 1:  # gemv: g^T h, into W's gradient seen as (1, d_in)
+                    torch.bmm(g.transpose(1, 2), inp, out=gws[i][a:b].transpose(1, 2))
+                else:
+                    torch.bmm(inp.transpose(1, 2), g, out=gws[i][a:b])
+                if i == 0:
+                    if gx is not None:
+                        torch.bmm(g, ws[0][a:b].transpose(1, 2), out=gx[a:b])
+                    break
+                if g.shape[-1] == 1:  # rank one: a broadcast product, not a gemm
+                    gi = g * ws[i][a:b].transpose(1, 2)
+                else:
+                    gi = torch.bmm(g, ws[i][a:b].transpose(1, 2))
+                g = ctx._forward_cls._relu_backward(gi, hs[i - 1][a:b])
+        grads: list[torch.Tensor | None] = [gx]
+        for gw, gb in zip(gws, gbs, strict=True):
+            grads += [gw, gb]
+        return tuple(grads)
 
 
 class EnsembleLinear(nn.Module):
@@ -76,29 +187,28 @@ class EnsembleMLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x`` broadcastable to ``(*members, N, in_dim)`` -> ``(*members, N, out_dim)``.
 
-        Runs on the flattened member axis throughout: one ``expand`` of a shared input, then
-        per layer one ``bmm``, the bias added in place on its (fresh, non-view) output and an
-        in-place ReLU, so autograd keeps no extra copies; one reshape at the end.
-
-        Why ``bmm`` + in-place bias and not ``baddbmm(bias, ...)``: ``baddbmm`` first copies
-        the broadcast bias into its freshly allocated output (a cold-memory write of the
-        whole activation) and the gemm then reads it back; the in-place add runs on the
-        gemm's output. Measured 4-11% off a whole training step at batch 2048 (1 and 2
-        threads; ``lexi_deep/BENCHMARKS.md``); bit-for-bit the same result at hidden 128 (one
-        rounding of ``sum + bias`` either way; at larger widths MKL's k-blocking may add the
-        bias at a different point of the sum, a rounding-level difference)."""
+        Runs on the flattened member axis throughout: one ``expand`` of a shared input (a
+        view, not a copy), then ``_EnsembleMLPFunction`` when a gradient is needed and the
+        same blocked forward without saved activations otherwise; one reshape at the end.
+        Per layer and block: one ``bmm`` and the bias added in place on its output (not
+        ``baddbmm``, which first copies the broadcast bias into its output; measured 4-11%
+        slower per training step), then an in-place ReLU."""
         lead = torch.broadcast_shapes(x.shape[:-2], self.members)
         n = x.shape[-2]
         h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
-        last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
+        ws, bs = [], []
+        for layer in self.layers:
             w, b = layer.weight, layer.bias
             if tuple(lead) != self.members:
                 w, b = w.expand(*lead, *w.shape[-2:]), b.expand(*lead, b.shape[-1])
-            h = torch.bmm(h, w.reshape(-1, *w.shape[-2:])).add_(b.reshape(-1, 1, b.shape[-1]))
-            if i < last:
-                h = torch.relu_(h)  # in place: bmm's and add's backward need not its output
-        return h.reshape(*lead, n, h.shape[-1])
+            ws.append(w.reshape(-1, *w.shape[-2:]))
+            bs.append(b.reshape(-1, b.shape[-1]))
+        if torch.is_grad_enabled() and any(t.requires_grad for t in (h, *ws, *bs)):
+            params = [t for pair in zip(ws, bs, strict=True) for t in pair]
+            out = _EnsembleMLPFunction.apply(h, *params)
+        else:
+            out = _forward_no_grad(h, ws, bs)
+        return out.reshape(*lead, n, out.shape[-1])
 
     def member(self, index: tuple[int, ...]) -> nn.Sequential:
         """A plain ``nn.Sequential`` copy of one member (for tests and export)."""
@@ -239,9 +349,15 @@ class GaussianPolicy(nn.Module):
         return mean, std
 
     def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """``log pi(a|s)`` summed over action dimensions: ``(G, N)``."""
+        """``log pi(a|s)`` summed over action dimensions: ``(G, N)``.
+
+        The expression of ``torch.distributions.Normal.log_prob``, written out: building the
+        distribution object validates its arguments with several extra tensor passes per call
+        (about 0.2 ms of a 3 ms policy phase at batch 2048); the values are the same bits
+        (``tests/test_deep_units.py``)."""
         mean, std = self.mean_std(obs)
-        return torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
+        var = std**2
+        return (-((act - mean) ** 2) / (2 * var) - std.log() - _LOG_SQRT_2PI).sum(-1)
 
     def act(
         self,

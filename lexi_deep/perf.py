@@ -40,9 +40,13 @@ def _mlp_matmul_flops(dims: list[int]) -> tuple[int, int]:
     """Per sample and member: (forward, backward) matmul FLOPs of an MLP with layer widths
     ``dims``. Forward ``2 d_i d_{i+1}`` per layer; backward the weight gradient (the same
     again) for every layer plus the input gradient for every layer but the first (the data
-    needs no gradient, and autograd does not compute it)."""
+    needs no gradient, and it is not computed) and but a one-unit layer's: that rank-one
+    product ``g w^T`` is computed as a broadcast multiplication, not a matmul
+    (``lexi_deep.networks``), so it is not counted (``2 d_i`` per sample, under 1% of a
+    step)."""
     layers = [2 * a * b for a, b in zip(dims[:-1], dims[1:], strict=True)]
-    return sum(layers), sum(layers) + sum(layers[1:])
+    input_grads = [f for f, d_out in zip(layers[1:], dims[2:], strict=True) if d_out != 1]
+    return sum(layers), sum(layers) + sum(input_grads)
 
 
 def lexisafe_step_matmul_flops(

@@ -154,19 +154,21 @@ class IQLTrainer:
             v_next = crit.values(batch.next_obs)
             q_t = crit.q_values(batch.obs, batch.act, target=True)  # (G, T, M, N)
             q_t = torch.cat([q_t[:, :, :1].amin(1), q_t[:, :, 1:].amax(1)], dim=1)
+        self.critic_opt.zero_grad(set_to_none=True)
+        # Q's backward runs before V's forward (the losses share no parameters, so the
+        # gradients are those of q_sum + v_sum): Q's activations are still in cache.
         q = crit.q_values(batch.obs, batch.act)
         q_loss = td_loss(
             q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], cfg.gamma
         ).mean(-1)  # (G, T, M)
+        q_sum = q_loss.sum()
+        info = {"q_loss": _check("q_loss", q_sum, self.step)}
+        q_sum.backward()
         v = crit.values(batch.obs)
         v_loss = expectile_loss(q_t - v, self.xi[:, None]).mean(-1)  # (G, M)
-        q_sum, v_sum = q_loss.sum(), v_loss.sum()
-        info = {
-            "q_loss": _check("q_loss", q_sum, self.step),
-            "v_loss": _check("v_loss", v_sum, self.step),
-        }
-        self.critic_opt.zero_grad(set_to_none=True)
-        (q_sum + v_sum).backward()
+        v_sum = v_loss.sum()
+        info["v_loss"] = _check("v_loss", v_sum, self.step)
+        v_sum.backward()
         self.critic_opt.step()
         with torch.no_grad():
             v_new = crit.values(batch.obs)

@@ -22,6 +22,7 @@ from lexi_deep import (
     episodic_to_value_threshold,
     expectile_loss,
     lagrange_update,
+    networks,
     reward_phase_policy_loss,
     safe_trajectory_mask,
     smooth_cost_estimate,
@@ -254,6 +255,30 @@ def test_policies_normalised_and_clamped():
     assert torch.allclose(gp.log_prob(obs[:1], a), ref)
 
 
+def test_gaussian_log_prob_is_torch_distributions_normal_bit_for_bit():
+    """The written-out log-density equals ``Normal(mean, std).log_prob`` in every bit, and its
+    gradients agree to float32 rounding (``Normal`` expands std before the log, so the sum
+    over the batch in the log-std gradient runs in another order); negative control: another
+    std gives other values."""
+    g = torch.Generator().manual_seed(4)
+    gp = GaussianPolicy(5, 3, hidden=16, n_layers=2, n_agents=2, generator=g, max_action=1.5)
+    with torch.no_grad():
+        gp.log_std.copy_(torch.randn(gp.log_std.shape, generator=g) * 0.5)
+    obs = torch.randn(2, 64, 5, generator=g)
+    act = torch.randn(2, 64, 3, generator=g).clamp(-1.5, 1.5)
+    mean, std = gp.mean_std(obs)
+    ref = torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
+    got = gp.log_prob(obs, act)
+    assert torch.equal(got, ref)
+    params = list(gp.parameters())
+    g_got = torch.autograd.grad(got.sum(), params)
+    g_ref = torch.autograd.grad(ref.sum(), params)
+    for a, b in zip(g_got, g_ref, strict=True):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-6)
+    other = torch.distributions.Normal(mean, std * 1.01).log_prob(act).sum(-1)
+    assert not torch.allclose(got, other, atol=1e-4)
+
+
 # ------------------------------------------------------------------------------ buffer
 def _toy_dataset(N=40, S=4, A=2, K=2, seed=0):
     rng = np.random.default_rng(seed)
@@ -356,6 +381,96 @@ def test_fused_ensemble_forward_and_gradients_equal_the_plain_formula(members, x
     assert not torch.allclose(lin(x), torch.matmul(x, lin.weight), atol=1e-3)
 
 
+def _blocked_grads(fn_cls, net, x, w):
+    """Gradients of ``sum(w * f(x))`` w.r.t. ``x`` and the parameters, through ``fn_cls``."""
+    m = int(np.prod(net.members))
+    h = x.expand(*net.members, *x.shape[-2:]).reshape(m, *x.shape[-2:])
+    params = []
+    for layer in net.layers:
+        params += [
+            layer.weight.reshape(m, *layer.weight.shape[-2:]),
+            layer.bias.reshape(m, layer.bias.shape[-1]),
+        ]
+    out = fn_cls.apply(h, *params).reshape(*net.members, *x.shape[-2:-1], -1)
+    return out, torch.autograd.grad((out * w).sum(), [x, *net.parameters()])
+
+
+class _NoReluMask(networks._EnsembleMLPFunction):
+    """Negative control: the hand-written backward with the ReLU mask left out."""
+
+    @staticmethod
+    def _relu_backward(g, h):
+        return g
+
+
+def _without_remainder_block(m, n, width, itemsize):
+    """Negative control: the member blocks with a last, partial block dropped."""
+    blocks = _ORIGINAL_BLOCKS(m, n, width, itemsize)
+    full = blocks[0][1] - blocks[0][0]
+    return [(a, b) for a, b in blocks if b - a == full]
+
+
+_ORIGINAL_BLOCKS = networks._member_blocks
+
+
+@pytest.mark.parametrize("out_dim", [1, 4])
+@pytest.mark.parametrize("n_layers", [1, 2, 3])
+@pytest.mark.parametrize("block_bytes", [1, 2 * 7 * 8 * 4, 2**30])
+def test_hand_written_backward_equals_autograd(out_dim, n_layers, block_bytes, monkeypatch):
+    """``_EnsembleMLPFunction`` (members in blocks: one per block, two per block with a
+    remainder block, all in one) gives autograd's gradients through the plain formula, for a
+    one-unit output (the broadcast-product branch) and a wider one; the negative controls (no
+    ReLU mask; the remainder block dropped) do not."""
+    monkeypatch.setattr(networks, "ACTIVATION_BLOCK_BYTES", block_bytes)
+    g = torch.Generator().manual_seed(n_layers + 10 * out_dim)
+    net = EnsembleMLP(6, out_dim, 8, n_layers, (5,), g)
+    x = torch.randn(1, 7, 6, generator=g, requires_grad=True)
+    ref = _legacy_mlp(net, x)
+    w = torch.randn(ref.shape, generator=g)
+    refs = torch.autograd.grad((ref * w).sum(), [x, *net.parameters()])
+    out, grads = _blocked_grads(networks._EnsembleMLPFunction, net, x, w)
+    assert torch.allclose(out, ref, atol=1e-6)
+    for a, b in zip(grads, refs, strict=True):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-6)
+
+    def agrees(fn_cls):
+        _, bad = _blocked_grads(fn_cls, net, x, w)
+        return all(
+            torch.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(bad, refs, strict=True)
+        )
+
+    assert not agrees(_NoReluMask)
+    if block_bytes == 2 * 7 * 8 * 4:  # blocks of 2 over 5 members: a remainder block
+        monkeypatch.setattr(networks, "_member_blocks", _without_remainder_block)
+        assert not agrees(networks._EnsembleMLPFunction)
+
+
+def test_hand_written_backward_passes_gradcheck(monkeypatch):
+    """float64 finite differences, with two members per block and an input that needs its
+    gradient; the no-ReLU-mask control fails it."""
+    monkeypatch.setattr(networks, "ACTIVATION_BLOCK_BYTES", 2 * 5 * 4 * 8)
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(3, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    params = []
+    for d_in, d_out in [(3, 4), (4, 4), (4, 1)]:
+        params += [
+            torch.randn(3, d_in, d_out, generator=g, dtype=torch.float64, requires_grad=True),
+            torch.randn(3, d_out, generator=g, dtype=torch.float64, requires_grad=True),
+        ]
+    args = (x, *params)
+    assert torch.autograd.gradcheck(networks._EnsembleMLPFunction.apply, args)
+    assert not torch.autograd.gradcheck(_NoReluMask.apply, args, raise_exception=False)
+
+
+def test_no_grad_forward_equals_the_recorded_forward():
+    g = torch.Generator().manual_seed(5)
+    net = EnsembleMLP(6, 1, 9, 2, (2, 3), g)
+    x = torch.randn(2, 1, 11, 6, generator=g)
+    with torch.no_grad():
+        plain = net(x)
+    assert torch.equal(plain, net(x).detach())
+
+
 def test_retain_freed_memory_switches_and_restores():
     from lexi_deep import retain_freed_memory
 
@@ -417,6 +532,7 @@ def test_analytic_step_flops_equal_the_counted_matmuls(
         tr.update(buf.sample(16, g, B))
     assert fc.get_total_flops() == lexisafe_step_matmul_flops(cfg, **kw)
     assert perf._mlp_matmul_flops([4, 8, 2]) == (2 * (32 + 16), 2 * (32 + 16) + 2 * 16)
+    assert perf._mlp_matmul_flops([4, 8, 1]) == (2 * (32 + 8), 2 * (32 + 8))  # rank one
 
     # negative control: also counting the first layer's input gradient overcounts
     def all_input_grads(dims):
