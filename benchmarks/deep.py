@@ -3,8 +3,17 @@
 For each batch size (256, 2048), number of costs K (1, 3), hidden width 128 and B agents
 (1, 16), one ``LexiSafeTrainer.update`` is timed; its FLOPs (every forward and backward
 matmul) are counted by ``torch.utils.flop_counter.FlopCounterMode``; the achieved FLOP rate
-is reported as a fraction of a large float32 matmul's rate measured in the same run with
-the same thread count. Figures are reported, not asserted.
+is reported as a fraction of a large float32 matmul's rate (2048^3, the same thread count)
+measured in the same run. Figures are reported, not asserted.
+
+Two fractions are printed. The *paired fraction* is the measure for the issue's target
+(at least 0.40 at batch 2048): each timed step is followed by one reference matmul, each
+pair gives (step FLOP rate) / (that matmul's rate), and the median over the pairs is
+reported with its quartiles. It was chosen (third speed round) because this VM's matmul
+rate drifts between about 160 and 340 GFLOP/s within one run, so a reference measured
+seconds away from a step can be off by 2x either way. The second, conservative fraction is
+the mean step time against the best reference of the whole run (measured before every row),
+the measure of the earlier rounds.
 
 The FLOP count is checked against the analytic count of
 ``lexi_deep.perf.lexisafe_step_matmul_flops`` (forward ``2 N d_in d_out`` per layer and
@@ -119,9 +128,10 @@ def set_variant(name: str) -> None:
 
 
 OBS_DIM, ACT_DIM, N_DATA = 32, 4, 20_000
+REF_N = 2048  # the reference: a float32 REF_N^3 matmul
 
 
-def matmul_gflops(n: int = 2048, seconds: float = 1.0) -> float:
+def matmul_gflops(n: int = REF_N, seconds: float = 1.0) -> float:
     """Best-of float32 ``n x n`` matmul rate in GFLOP/s (2 n^3 FLOPs each)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     torch.mm(a, b)
@@ -168,14 +178,28 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
     with FlopCounterMode(display=False) as fc:
         tr.update(buf.sample(batch, g, B))
     flops = checked_flops(fc.get_total_flops(), cfg, buf, K)
-    steps, t_end = [], time.perf_counter() + seconds
-    while len(steps) < 3 or time.perf_counter() < t_end:
+    # Paired with the reference: every step is followed by one 2048^3 matmul, and the step's
+    # FLOP rate is divided by that matmul's rate (the host's speed drifts by up to 2x within
+    # a run; a pair sees nearly the same machine).
+    a, b = torch.randn(REF_N, REF_N), torch.randn(REF_N, REF_N)
+    torch.mm(a, b)
+    steps, refs, t_end = [], [], time.perf_counter() + seconds
+    while len(steps) < 5 or time.perf_counter() < t_end:
         t0 = time.perf_counter()
         tr.update(buf.sample(batch, g, B))
-        steps.append(time.perf_counter() - t0)
-    row = _row(batch, K, B, float(np.mean(steps)), flops)  # the headline: the mean step
+        t1 = time.perf_counter()
+        torch.mm(a, b)
+        t2 = time.perf_counter()
+        steps.append(t1 - t0)
+        refs.append(2 * REF_N**3 / (t2 - t1) / 1e9)
+    row = _row(batch, K, B, float(np.mean(steps)), flops)
     row["median_ms_per_step"] = 1e3 * float(np.median(steps))
     row["n_steps"] = len(steps)
+    paired = flops / np.array(steps) / 1e9 / np.array(refs)
+    row["paired_fraction"] = float(np.median(paired))
+    row["paired_fraction_q1"] = float(np.percentile(paired, 25))
+    row["paired_fraction_q3"] = float(np.percentile(paired, 75))
+    row["paired_matmul_gflops_median"] = float(np.median(refs))
     return row
 
 
@@ -339,12 +363,15 @@ def main() -> None:
     print("fraction of the best reference of the run (frac above: of the one just before):")
     for r in rows:
         r["fraction_of_best_matmul"] = r["gflops"] / peak
-        med = r["gflop_per_step"] / (r["median_ms_per_step"] / 1e3) / peak
-        r["fraction_of_best_matmul_median_step"] = med
         frac = r["fraction_of_best_matmul"]
+        print(f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {frac:.2f}")
+    print("paired fraction (the target's measure): median over steps of the step's FLOP rate")
+    print("over the rate of the matmul run right after it [quartiles]:")
+    for r in rows:
         print(
-            f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {frac:.2f} "
-            f"(median step instead of the mean: {med:.2f}; {r['n_steps']} steps)"
+            f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {r['paired_fraction']:.2f} "
+            f"[{r['paired_fraction_q1']:.2f}, {r['paired_fraction_q3']:.2f}] over "
+            f"{r['n_steps']} pairs; matmul median {r['paired_matmul_gflops_median']:.0f} GFLOP/s"
         )
     by = {(r["batch"], r["K"], r["B"]): r for r in rows}
     for batch, B in itertools.product(args.batches, args.agents):

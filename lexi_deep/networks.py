@@ -8,9 +8,9 @@ the twin copies, and the B agents) as members; the policy stacks the B agents.
 The MLP's forward and backward are written out by hand (``_EnsembleMLPFunction``) rather than
 left to autograd, for speed on CPU (``lexi_deep/BENCHMARKS.md``, third round):
 
-* members are processed in blocks whose activations fit in a core's L2 cache
+* members are processed in blocks whose activations fit in the L2 caches
   (``ACTIVATION_BLOCK_BYTES``), all layers of one block before the next, in the forward and
-  in the backward, so a layer reads its input while it is still in cache;
+  in the backward (last block first), so a layer reads its input while it is still in cache;
 * a one-unit output layer (every critic of a continuous task) takes its input gradient as a
   broadcast product ``g * w^T`` instead of a rank-1 ``bmm`` (which MKL ran at 3 GFLOP/s), and
   its weight gradient as ``g^T h`` rather than ``h^T g`` (the same dot products; 15 vs 76 us
@@ -46,9 +46,26 @@ _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
 ACTIVATION_BLOCK_BYTES = 2 * 2**20
 """Members are run in blocks whose widest activation takes at most this many bytes (and at
-least one member per block). 2 MiB: half the 4 MiB L2 cache of a core of the project's
-machine, so that a layer's input and output fit together; 1, 2, 4 MiB and no blocking were
-measured (``lexi_deep/BENCHMARKS.md``)."""
+least one member per block). The project's machine has a 2 MiB L2 cache per core; with two
+threads each core holds half of a block's rows, so a layer's 2 MiB input and output fit in
+the two L2 caches together. 1, 2 and 4 MiB were compared step for step (paired medians,
+``lexi_deep/BENCHMARKS.md``): 1 MiB 2-8% and 4 MiB 0-4% slower than 2 MiB."""
+
+
+def _broadcast(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
+    """``torch.broadcast_shapes(a, b)`` without its Python-reference overhead (about 40 us a
+    call, a dozen calls a training step)."""
+    a, b = tuple(a), tuple(b)
+    if a == b:
+        return a
+    n = max(len(a), len(b))
+    a, b = (1,) * (n - len(a)) + a, (1,) * (n - len(b)) + b
+    out = []
+    for x, y in zip(a, b, strict=True):
+        if x != y and 1 not in (x, y):
+            raise RuntimeError(f"shapes {a} and {b} are not broadcastable")
+        out.append(y if x == 1 else x)
+    return tuple(out)
 
 
 def _member_blocks(m: int, n: int, width: int, itemsize: int) -> list[tuple[int, int]]:
@@ -158,7 +175,7 @@ class EnsembleLinear(nn.Module):
         output (see ``EnsembleMLP.forward`` for why not ``baddbmm``); an input shared by
         several members (a broadcast axis of size 1) is expanded, not copied."""
         *_, n_in, n_out = self.weight.shape
-        lead = torch.broadcast_shapes(x.shape[:-2], self.members)
+        lead = _broadcast(x.shape[:-2], self.members)
         x3 = x.expand(*lead, *x.shape[-2:]).reshape(-1, x.shape[-2], n_in)
         w3 = self.weight.expand(*lead, n_in, n_out).reshape(-1, n_in, n_out)
         b3 = self.bias.expand(*lead, n_out).reshape(-1, 1, n_out)
@@ -193,16 +210,18 @@ class EnsembleMLP(nn.Module):
         Per layer and block: one ``bmm`` and the bias added in place on its output (not
         ``baddbmm``, which first copies the broadcast bias into its output; measured 4-11%
         slower per training step), then an in-place ReLU."""
-        lead = torch.broadcast_shapes(x.shape[:-2], self.members)
+        lead = _broadcast(x.shape[:-2], self.members)
         n = x.shape[-2]
         h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
         ws, bs = [], []
         for layer in self.layers:
             w, b = layer.weight, layer.bias
-            if tuple(lead) != self.members:
+            if lead != self.members:
                 w, b = w.expand(*lead, *w.shape[-2:]), b.expand(*lead, b.shape[-1])
-            ws.append(w.reshape(-1, *w.shape[-2:]))
-            bs.append(b.reshape(-1, b.shape[-1]))
+            if w.dim() != 3:  # one member axis already: no view (and no autograd node)
+                w, b = w.reshape(-1, *w.shape[-2:]), b.reshape(-1, b.shape[-1])
+            ws.append(w)
+            bs.append(b)
         if torch.is_grad_enabled() and any(t.requires_grad for t in (h, *ws, *bs)):
             params = [t for pair in zip(ws, bs, strict=True) for t in pair]
             out = _EnsembleMLPFunction.apply(h, *params)

@@ -462,6 +462,15 @@ def test_hand_written_backward_passes_gradcheck(monkeypatch):
     assert not torch.autograd.gradcheck(_NoReluMask.apply, args, raise_exception=False)
 
 
+@pytest.mark.parametrize(
+    "a, b", [((2, 1, 1), (2, 2, 3)), ((), (2, 3)), ((4,), (1,)), ((3,), (3,)), ((1, 2), (3, 1))]
+)
+def test_broadcast_equals_torch_broadcast_shapes(a, b):
+    assert networks._broadcast(a, b) == tuple(torch.broadcast_shapes(a, b))
+    with pytest.raises(RuntimeError, match="not broadcastable"):
+        networks._broadcast((*a, 2), (*b, 3))
+
+
 def test_no_grad_forward_equals_the_recorded_forward():
     g = torch.Generator().manual_seed(5)
     net = EnsembleMLP(6, 1, 9, 2, (2, 3), g)
