@@ -30,7 +30,6 @@ import math
 
 import torch
 from torch import nn
-from torch.autograd.function import once_differentiable
 
 __all__ = [
     "EnsembleLinear",
@@ -118,8 +117,15 @@ class _EnsembleMLPFunction(torch.autograd.Function):
         return torch.ops.aten.threshold_backward.grad_input(g, h, 0, grad_input=g)
 
     @staticmethod
-    @once_differentiable
     def backward(ctx, g_out: torch.Tensor):
+        # A first-order backward only. ``once_differentiable`` would raise only when the
+        # incoming gradient requires grad; ``create_graph=True`` on a plain loss would get a
+        # silently detached gradient instead (an input-gradient penalty would add nothing).
+        if torch.is_grad_enabled():
+            raise RuntimeError(
+                "EnsembleMLP: double backward (create_graph=True) is not supported by the "
+                "hand-written backward"
+            )
         saved = ctx.saved_tensors
         L = (len(saved) + 1) // 2
         x, hs, ws = saved[0], saved[1:L], saved[L:]

@@ -471,6 +471,18 @@ def test_broadcast_equals_torch_broadcast_shapes(a, b):
         networks._broadcast((*a, 2), (*b, 3))
 
 
+def test_double_backward_fails_loudly():
+    """``create_graph=True`` through the hand-written backward raises instead of returning a
+    detached gradient (which would make, e.g., an input-gradient penalty silently zero)."""
+    g = torch.Generator().manual_seed(6)
+    net = EnsembleMLP(3, 1, 5, 2, (2,), g)
+    x = torch.randn(2, 4, 3, generator=g, requires_grad=True)
+    with pytest.raises(RuntimeError, match="double backward"):
+        torch.autograd.grad(net(x).sum(), x, create_graph=True)
+    (gx,) = torch.autograd.grad(net(x).sum(), x)  # first order still works
+    assert gx.shape == x.shape and not gx.requires_grad
+
+
 def test_no_grad_forward_equals_the_recorded_forward():
     g = torch.Generator().manual_seed(5)
     net = EnsembleMLP(6, 1, 9, 2, (2, 3), g)
