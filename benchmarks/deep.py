@@ -7,13 +7,17 @@ is reported as a fraction of a large float32 matmul's rate (2048^3, the same thr
 measured in the same run. Figures are reported, not asserted.
 
 Two fractions are printed. The *paired fraction* is the measure for the issue's target
-(at least 0.40 at batch 2048): each timed step is followed by one reference matmul, each
-pair gives (step FLOP rate) / (that matmul's rate), and the median over the pairs is
-reported with its quartiles. It was chosen (third speed round) because this VM's matmul
-rate drifts between about 160 and 340 GFLOP/s within one run, so a reference measured
-seconds away from a step can be off by 2x either way. The second, conservative fraction is
-the mean step time against the best reference of the whole run (measured before every row),
-the measure of the earlier rounds.
+(at least 0.40 at batch 2048): steps run back to back in blocks of ``BLOCK_SECONDS`` (the
+first step after the reference untimed), each block is followed by ``REF_REPEATS``
+reference matmuls, each block gives (its FLOP rate) / (the median of those matmuls' rates),
+and the median over the blocks is reported with its quartiles. It was chosen (third speed
+round) because this VM's matmul rate drifts between about 160 and 340 GFLOP/s within one
+run, so a reference measured seconds away from a step can be off by 2x either way. (Pairing
+single steps with single matmuls was tried first and dropped: a step right after a matmul
+ran 14% slower than in steady state at K = 1, B = 1, median of 12, because the matmul's 48 MB
+evict the step's working set.) The second, conservative fraction is the mean step time
+against the best reference of the whole run (measured before every row), the measure of the
+earlier rounds.
 
 The FLOP count is checked against the analytic count of
 ``lexi_deep.perf.lexisafe_step_matmul_flops`` (forward ``2 N d_in d_out`` per layer and
@@ -129,6 +133,7 @@ def set_variant(name: str) -> None:
 
 OBS_DIM, ACT_DIM, N_DATA = 32, 4, 20_000
 REF_N = 2048  # the reference: a float32 REF_N^3 matmul
+BLOCK_SECONDS, REF_REPEATS, MIN_BLOCKS = 0.5, 3, 5  # the pairing of steps and reference
 
 
 def matmul_gflops(n: int = REF_N, seconds: float = 1.0) -> float:
@@ -178,27 +183,36 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
     with FlopCounterMode(display=False) as fc:
         tr.update(buf.sample(batch, g, B))
     flops = checked_flops(fc.get_total_flops(), cfg, buf, K)
-    # Paired with the reference: every step is followed by one 2048^3 matmul, and the step's
-    # FLOP rate is divided by that matmul's rate (the host's speed drifts by up to 2x within
-    # a run; a pair sees nearly the same machine).
+    # Paired with the reference, block by block: steps run back to back for BLOCK_SECONDS
+    # (the first step after the reference is not timed: the matmul's 48 MB evict the step's
+    # working set, which made a K = 1, B = 1 step 14% slower), then REF_REPEATS matmuls
+    # measure the machine right there (the host's speed drifts by up to 2x within a run).
     a, b = torch.randn(REF_N, REF_N), torch.randn(REF_N, REF_N)
     torch.mm(a, b)
-    steps, refs, t_end = [], [], time.perf_counter() + seconds
-    while len(steps) < 5 or time.perf_counter() < t_end:
-        t0 = time.perf_counter()
-        tr.update(buf.sample(batch, g, B))
-        t1 = time.perf_counter()
-        torch.mm(a, b)
-        t2 = time.perf_counter()
-        steps.append(t1 - t0)
-        refs.append(2 * REF_N**3 / (t2 - t1) / 1e9)
+    steps, fractions, refs = [], [], []
+    t_end = time.perf_counter() + seconds
+    while len(fractions) < MIN_BLOCKS or time.perf_counter() < t_end:
+        tr.update(buf.sample(batch, g, B))  # untimed: caches refilled after the matmuls
+        block, t_block = [], time.perf_counter() + BLOCK_SECONDS
+        while len(block) < 2 or time.perf_counter() < t_block:
+            t0 = time.perf_counter()
+            tr.update(buf.sample(batch, g, B))
+            block.append(time.perf_counter() - t0)
+        ref = []
+        for _ in range(REF_REPEATS):
+            t0 = time.perf_counter()
+            torch.mm(a, b)
+            ref.append(2 * REF_N**3 / (time.perf_counter() - t0) / 1e9)
+        steps += block
+        refs.append(float(np.median(ref)))
+        fractions.append(flops / float(np.mean(block)) / 1e9 / refs[-1])
     row = _row(batch, K, B, float(np.mean(steps)), flops)
     row["median_ms_per_step"] = 1e3 * float(np.median(steps))
     row["n_steps"] = len(steps)
-    paired = flops / np.array(steps) / 1e9 / np.array(refs)
-    row["paired_fraction"] = float(np.median(paired))
-    row["paired_fraction_q1"] = float(np.percentile(paired, 25))
-    row["paired_fraction_q3"] = float(np.percentile(paired, 75))
+    row["n_blocks"] = len(fractions)
+    row["paired_fraction"] = float(np.median(fractions))
+    row["paired_fraction_q1"] = float(np.percentile(fractions, 25))
+    row["paired_fraction_q3"] = float(np.percentile(fractions, 75))
     row["paired_matmul_gflops_median"] = float(np.median(refs))
     return row
 
@@ -365,13 +379,14 @@ def main() -> None:
         r["fraction_of_best_matmul"] = r["gflops"] / peak
         frac = r["fraction_of_best_matmul"]
         print(f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {frac:.2f}")
-    print("paired fraction (the target's measure): median over steps of the step's FLOP rate")
-    print("over the rate of the matmul run right after it [quartiles]:")
+    print("paired fraction (the target's measure): median over blocks of a block's FLOP rate")
+    print("over the median rate of the matmuls run right after it [quartiles]:")
     for r in rows:
         print(
             f"  batch {r['batch']:>5} K {r['K']} B {r['B']:>2}: {r['paired_fraction']:.2f} "
             f"[{r['paired_fraction_q1']:.2f}, {r['paired_fraction_q3']:.2f}] over "
-            f"{r['n_steps']} pairs; matmul median {r['paired_matmul_gflops_median']:.0f} GFLOP/s"
+            f"{r['n_blocks']} blocks ({r['n_steps']} steps); matmul median "
+            f"{r['paired_matmul_gflops_median']:.0f} GFLOP/s"
         )
     by = {(r["batch"], r["K"], r["B"]): r for r in rows}
     for batch, B in itertools.product(args.batches, args.agents):

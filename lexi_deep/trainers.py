@@ -66,14 +66,84 @@ class NonFiniteLossError(FloatingPointError):
         self.loss, self.step, self.value, self.checkpoint = loss, step, value, checkpoint
 
 
+class _LeanAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` with a shorter path to the same fused kernel.
+
+    ``step()`` builds the lists of one parameter group and calls ``torch._foreach_add_`` and
+    ``torch._fused_adam_`` exactly as ``torch.optim.adam._fused_adam`` does, without the
+    per-call bookkeeping of ``torch.optim`` (about 0.15 ms of a 0.2 ms step measured at
+    batch 16, four to six optimiser steps per training step). The state (``step``,
+    ``exp_avg``, ``exp_avg_sq``, created as ``Adam._init_group`` creates them) and the
+    ``state_dict`` are ``torch.optim.Adam``'s; parameters are bit-for-bit those of
+    ``torch.optim.Adam(fused=True)`` (``tests/test_deep_units.py``). ``zero_grad`` sets the
+    gradients to None. Falls back to ``torch.optim.Adam.step`` for a closure or when the
+    fused kernel is missing."""
+
+    def __init__(self, params, lr: float):
+        super().__init__(params, lr=lr, fused=True)
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        """One Adam step of every parameter that has a gradient."""
+        if closure is not None or len(self.param_groups) != 1 or not hasattr(torch, "_fused_adam_"):
+            return super().step(closure)
+        group = self.param_groups[0]
+        if group["amsgrad"] or group["maximize"] or group["weight_decay"] != 0:
+            return super().step(closure)
+        params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+        for p in group["params"]:
+            if p.grad is None:
+                continue
+            state = self.state[p]
+            if not state:
+                state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            params.append(p)
+            grads.append(p.grad)
+            exp_avgs.append(state["exp_avg"])
+            exp_avg_sqs.append(state["exp_avg_sq"])
+            steps.append(state["step"])
+        if not params:
+            return None
+        beta1, beta2 = group["betas"]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+        return None
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """Drop every gradient (``set_to_none`` must be True)."""
+        if not set_to_none:
+            raise ValueError("_LeanAdam.zero_grad: only set_to_none=True")
+        for group in self.param_groups:
+            for p in group["params"]:
+                p.grad = None
+
+
 def _adam(params, lr: float) -> torch.optim.Adam:
-    """The optimiser of every trainer: ``torch.optim.Adam`` (default betas and eps) with
-    ``fused=True``, one kernel per parameter tensor for the whole update instead of about ten
-    element-wise ops. The update rule is Adam's; the fused kernel rounds differently in the
-    last bits (parameters 1e-8 apart after 20 steps at hidden 128, measured against
-    ``fused=False``). Measured about 5% off a training step at batch 2048
+    """The optimiser of every trainer: Adam (default betas and eps) through its fused CPU
+    kernel (``_LeanAdam``), one kernel per parameter tensor for the whole update instead of
+    about ten element-wise ops. The update rule is Adam's; the fused kernel rounds
+    differently in the last bits from ``fused=False`` (parameters 1e-8 apart after 20 steps
+    at hidden 128). Measured about 5% off a training step at batch 2048
     (``lexi_deep/BENCHMARKS.md``)."""
-    return torch.optim.Adam(params, lr=lr, fused=True)
+    return _LeanAdam(params, lr=lr)
 
 
 def _check(name: str, loss: torch.Tensor, step: int) -> float:

@@ -492,6 +492,53 @@ def test_no_grad_forward_equals_the_recorded_forward():
     assert torch.equal(plain, net(x).detach())
 
 
+def _adam_run(make_opt, steps=5, seed=7):
+    """Parameters after ``steps`` Adam steps on a fixed quadratic (one tensor gets no
+    gradient on odd steps), and the optimiser."""
+    g = torch.Generator().manual_seed(seed)
+    params = [
+        torch.randn(3, 4, generator=g).requires_grad_(),
+        torch.randn(5, generator=g).requires_grad_(),
+    ]
+    opt = make_opt(params)
+    targets = [torch.randn(p.shape, generator=g) for p in params]
+    for k in range(steps):
+        opt.zero_grad(set_to_none=True)
+        used = params if k % 2 == 0 else params[:1]
+        sum(((p - t) ** 2).sum() for p, t in zip(used, targets, strict=False)).backward()
+        opt.step()
+    return [p.detach().clone() for p in params], opt
+
+
+def test_lean_adam_is_torch_fused_adam_bit_for_bit():
+    """``_LeanAdam`` gives the parameters and the state of ``torch.optim.Adam(fused=True)``
+    in every bit, its state_dict loads into torch's Adam and back; negative control: another
+    beta2 gives other parameters."""
+    from lexi_deep.trainers import _LeanAdam
+
+    lean, opt_lean = _adam_run(lambda ps: _LeanAdam(ps, lr=1e-2))
+    ref, opt_ref = _adam_run(lambda ps: torch.optim.Adam(ps, lr=1e-2, fused=True))
+    assert all(torch.equal(a, b) for a, b in zip(lean, ref, strict=True))
+    for p_l, p_r in zip(
+        opt_lean.param_groups[0]["params"], opt_ref.param_groups[0]["params"], strict=True
+    ):
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(opt_lean.state[p_l][key], opt_ref.state[p_r][key]), key
+    # state_dicts are interchangeable
+    other = torch.optim.Adam(opt_ref.param_groups[0]["params"], lr=1e-2, fused=True)
+    other.load_state_dict(opt_lean.state_dict())
+    back = _LeanAdam(opt_lean.param_groups[0]["params"], lr=1e-2)
+    back.load_state_dict(opt_ref.state_dict())
+    assert set(back.state_dict()["state"][0]) == {"step", "exp_avg", "exp_avg_sq"}
+    wrong, _ = _adam_run(lambda ps: torch.optim.Adam(ps, lr=1e-2, betas=(0.9, 0.99), fused=True))
+    assert not all(torch.equal(a, b) for a, b in zip(lean, wrong, strict=True))
+    # a closure goes through torch's own step
+    _, opt = _adam_run(lambda ps: _LeanAdam(ps, lr=1e-2), steps=1)
+    assert opt.step(lambda: torch.tensor(0.0)) is not None
+    with pytest.raises(ValueError, match="set_to_none"):
+        opt.zero_grad(set_to_none=False)
+
+
 def test_retain_freed_memory_switches_and_restores():
     from lexi_deep import retain_freed_memory
 
