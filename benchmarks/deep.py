@@ -30,11 +30,11 @@ the median step time of each and the median and quartiles of the per-pair time r
 
 * ``before``: the step of the second speed round: the ensemble MLP through autograd (one
   ``bmm`` per layer over all members, bias added in place, in-place ReLU), the Gaussian
-  log-density through ``torch.distributions.Normal``, and one backward of
-  ``q_loss + v_loss`` after both critic forwards;
+  log-density through ``torch.distributions.Normal``, one backward of ``q_loss + v_loss``
+  after both critic forwards, and ``torch.optim.Adam(fused=True)``;
 * ``after``: the current step: the hand-written, member-blocked MLP forward and backward
-  (``lexi_deep.networks._EnsembleMLPFunction``), the written-out log-density, and Q's
-  backward before V's forward.
+  (``lexi_deep.networks._EnsembleMLPFunction``), the written-out log-density, Q's backward
+  before V's forward, and ``_LeanAdam`` (the same fused kernel).
 
 Both compute the same parameters (checked after the run: equal to float32 rounding). Both use
 ``retain_freed_memory()``. On a machine shared with other jobs, use 1 thread or read
@@ -118,6 +118,18 @@ def _one_backward_critic_step(self, batch):
         adv = q_t - v_new
     soft_update(crit.q_target, crit.q, cfg.tau)
     return adv, v_new, info
+
+
+def torch_adam(tr) -> None:
+    """Give ``tr`` the second round's optimisers: ``torch.optim.Adam(fused=True)`` (the
+    current ``_LeanAdam`` calls the same kernel with less bookkeeping)."""
+    tr.critic_opt = torch.optim.Adam(
+        tr.critic_opt.param_groups[0]["params"], lr=tr.config.critic_lr, fused=True
+    )
+    tr.policy_opts = [
+        torch.optim.Adam(tr.policy.parameters(), lr=tr.config.actor_lr, fused=True)
+        for _ in tr.policy_opts
+    ]
 
 
 _VARIANTS = {
@@ -240,6 +252,7 @@ def bench_compare(batch: int, K: int, B: int, pairs: int) -> list[dict]:
     buf = ReplayBuffer(dataset(K, np.random.default_rng(0)))
     kw = dict(obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K)
     trainers = {"before": build_trainer(cfg, **kw), "after": build_trainer(cfg, **kw)}
+    torch_adam(trainers["before"])
     gens = {v: sampling_generator(0) for v in trainers}
     flops, times = {}, {v: [] for v in trainers}
     for v, tr in trainers.items():

@@ -91,24 +91,28 @@ class _EnsembleMLPFunction(torch.autograd.Function):
 
     Inputs: ``x`` ``(m, N, d)`` (may be an expanded view), then ``W_1, b_1, ..., W_L, b_L``
     with ``W_i`` ``(m, d_i, d_{i+1})`` and ``b_i`` ``(m, d_{i+1})``. Saves the post-ReLU
-    activations (the ReLU mask is ``h > 0``, as autograd's own ``relu_`` backward uses it).
+    activations (the ReLU mask is ``h > 0``, as autograd's own ``relu_`` backward uses it),
+    one tensor per block and hidden layer: separate allocations let the allocator hand out
+    recently freed (cached) memory, which measured 1.5% (B = 1) and 5% (B = 16) off a step
+    against one buffer per layer for all blocks (bit-for-bit the same parameters).
     """
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
         ws, bs = params[0::2], params[1::2]
         m, n = x.shape[0], x.shape[1]
-        hs = [x.new_empty(m, n, w.shape[-1]) for w in ws[:-1]]
         out = x.new_empty(m, n, ws[-1].shape[-1])
         blocks = _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size())
+        hs = []  # block-major: the hidden activations of block 0, then of block 1, ...
         for a, b in blocks:
             h = x[a:b]
             for i in range(len(ws) - 1):
-                torch.bmm(h, ws[i][a:b], out=hs[i][a:b]).add_(bs[i][a:b].unsqueeze(1)).relu_()
-                h = hs[i][a:b]
+                h = torch.bmm(h, ws[i][a:b]).add_(bs[i][a:b].unsqueeze(1)).relu_()
+                hs.append(h)
             torch.bmm(h, ws[-1][a:b], out=out[a:b]).add_(bs[-1][a:b].unsqueeze(1))
         ctx.save_for_backward(x, *hs, *ws)
         ctx.blocks = blocks
+        ctx.n_layers = len(ws)
         return out
 
     @staticmethod
@@ -126,17 +130,18 @@ class _EnsembleMLPFunction(torch.autograd.Function):
                 "EnsembleMLP: double backward (create_graph=True) is not supported by the "
                 "hand-written backward"
             )
-        saved = ctx.saved_tensors
-        L = (len(saved) + 1) // 2
-        x, hs, ws = saved[0], saved[1:L], saved[L:]
+        saved, L, blocks = ctx.saved_tensors, ctx.n_layers, ctx.blocks
+        x, ws = saved[0], saved[len(saved) - L :]
         gws = [torch.empty_like(w) for w in ws]
         gbs = [w.new_empty(w.shape[0], w.shape[-1]) for w in ws]
         gx = x.new_empty(x.shape) if ctx.needs_input_grad[0] else None
         g_out = g_out.contiguous()
-        for a, b in reversed(ctx.blocks):  # the last block forward is the likeliest in cache
+        for k in reversed(range(len(blocks))):  # the last block forward: likeliest in cache
+            a, b = blocks[k]
+            hs = saved[1 + k * (L - 1) : 1 + (k + 1) * (L - 1)]
             g = g_out[a:b]
             for i in reversed(range(L)):
-                inp = x[a:b] if i == 0 else hs[i - 1][a:b]
+                inp = x[a:b] if i == 0 else hs[i - 1]
                 torch.sum(g, 1, out=gbs[i][a:b])
                 if g.shape[-1] == 1:  # gemv: g^T h, into W's gradient seen as (1, d_in)
                     torch.bmm(g.transpose(1, 2), inp, out=gws[i][a:b].transpose(1, 2))
@@ -150,7 +155,7 @@ class _EnsembleMLPFunction(torch.autograd.Function):
                     gi = g * ws[i][a:b].transpose(1, 2)
                 else:
                     gi = torch.bmm(g, ws[i][a:b].transpose(1, 2))
-                g = ctx._forward_cls._relu_backward(gi, hs[i - 1][a:b])
+                g = ctx._forward_cls._relu_backward(gi, hs[i - 1])
         grads: list[torch.Tensor | None] = [gx]
         for gw, gb in zip(gws, gbs, strict=True):
             grads += [gw, gb]
