@@ -401,18 +401,39 @@ def main() -> None:
             f"{r['n_blocks']} blocks ({r['n_steps']} steps); matmul median "
             f"{r['paired_matmul_gflops_median']:.0f} GFLOP/s"
         )
+    # Ratios of step times, raw and drift-corrected: a step's time in units of the adjacent
+    # reference matmul's time is (FLOPs / paired fraction) / (matmul rate), so the corrected
+    # ratio of two rows is their FLOP ratio times the inverse ratio of their paired fractions.
     by = {(r["batch"], r["K"], r["B"]): r for r in rows}
+
+    def corrected(num: dict, den: dict, per_agent: bool = False) -> float:
+        scale = den["B"] / num["B"] if per_agent else 1.0
+        return (
+            scale
+            * (num["gflop_per_step"] / num["paired_fraction"])
+            / (den["gflop_per_step"] / den["paired_fraction"])
+        )
+
     for batch, B in itertools.product(args.batches, args.agents):
         r1, r3 = by[(batch, 1, B)], by[(batch, 3, B)]
+        r1["k_ratio_raw"] = r3["ms_per_step"] / r1["ms_per_step"]
+        r1["k_ratio_corrected"] = corrected(r3, r1)
         print(
-            f"batch {batch} B {B}: time(K=3)/time(K=1) = "
-            f"{r3['ms_per_step'] / r1['ms_per_step']:.2f}, networks ratio "
+            f"batch {batch} B {B}: time(K=3)/time(K=1) = {r1['k_ratio_raw']:.2f} raw, "
+            f"{r1['k_ratio_corrected']:.2f} drift-corrected; FLOP ratio "
+            f"{r3['gflop_per_step'] / r1['gflop_per_step']:.2f}, networks ratio "
             f"{r3['networks'] / r1['networks']:.2f}"
         )
         if B != 1 and (batch, 1, 1) in by:
             for K in (1, 3):
-                ratio = by[(batch, K, B)]["ms_per_agent_step"] / by[(batch, K, 1)]["ms_per_step"]
-                print(f"batch {batch} K {K}: per-agent time B={B} / B=1 = {ratio:.2f}")
+                rb, r_one = by[(batch, K, B)], by[(batch, K, 1)]
+                rb["per_agent_ratio_raw"] = rb["ms_per_agent_step"] / r_one["ms_per_step"]
+                rb["per_agent_ratio_corrected"] = corrected(rb, r_one, per_agent=True)
+                print(
+                    f"batch {batch} K {K}: per-agent time B={B} / B=1 = "
+                    f"{rb['per_agent_ratio_raw']:.2f} raw, "
+                    f"{rb['per_agent_ratio_corrected']:.2f} drift-corrected"
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"threads": args.threads, "matmul_gflops": peak, "rows": rows}, f, indent=1)
