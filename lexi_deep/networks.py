@@ -74,16 +74,24 @@ def _member_blocks(m: int, n: int, width: int, itemsize: int) -> list[tuple[int,
     return [(a, min(m, a + per)) for a in range(0, m, per)]
 
 
-def _forward_no_grad(x: torch.Tensor, ws: list, bs: list) -> torch.Tensor:
-    """The MLP on ``x`` ``(m, N, d)`` without keeping activations (no autograd graph)."""
+def _blocked_forward(x: torch.Tensor, ws, bs, keep: bool):
+    """The MLP on ``x`` ``(m, N, d)``, member block by member block:
+    ``(out, hs, blocks)``. With ``keep`` the post-ReLU activations are kept in ``hs``,
+    block-major (the hidden activations of block 0, then of block 1, ...), one tensor per
+    block and hidden layer; without it ``hs`` is empty and each block's activations are
+    freed as it goes (the no-autograd forward)."""
     m, n = x.shape[0], x.shape[1]
     out = x.new_empty(m, n, ws[-1].shape[-1])
-    for a, b in _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size()):
+    blocks = _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size())
+    hs = []
+    for a, b in blocks:
         h = x[a:b]
         for w, bias in zip(ws[:-1], bs[:-1], strict=True):
             h = torch.bmm(h, w[a:b]).add_(bias[a:b].unsqueeze(1)).relu_()
+            if keep:
+                hs.append(h)
         torch.bmm(h, ws[-1][a:b], out=out[a:b]).add_(bs[-1][a:b].unsqueeze(1))
-    return out
+    return out, hs, blocks
 
 
 class _EnsembleMLPFunction(torch.autograd.Function):
@@ -100,16 +108,7 @@ class _EnsembleMLPFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
         ws, bs = params[0::2], params[1::2]
-        m, n = x.shape[0], x.shape[1]
-        out = x.new_empty(m, n, ws[-1].shape[-1])
-        blocks = _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size())
-        hs = []  # block-major: the hidden activations of block 0, then of block 1, ...
-        for a, b in blocks:
-            h = x[a:b]
-            for i in range(len(ws) - 1):
-                h = torch.bmm(h, ws[i][a:b]).add_(bs[i][a:b].unsqueeze(1)).relu_()
-                hs.append(h)
-            torch.bmm(h, ws[-1][a:b], out=out[a:b]).add_(bs[-1][a:b].unsqueeze(1))
+        out, hs, blocks = _blocked_forward(x, ws, bs, keep=True)
         ctx.save_for_backward(x, *hs, *ws)
         ctx.blocks = blocks
         ctx.n_layers = len(ws)
@@ -237,7 +236,7 @@ class EnsembleMLP(nn.Module):
             params = [t for pair in zip(ws, bs, strict=True) for t in pair]
             out = _EnsembleMLPFunction.apply(h, *params)
         else:
-            out = _forward_no_grad(h, ws, bs)
+            out, _, _ = _blocked_forward(h, ws, bs, keep=False)
         return out.reshape(*lead, n, out.shape[-1])
 
     def member(self, index: tuple[int, ...]) -> nn.Sequential:
