@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch.autograd.function import once_differentiable
 
 import lexi_deep
 from lexi_deep import (
@@ -462,13 +463,38 @@ def test_hand_written_backward_passes_gradcheck(monkeypatch):
     assert not torch.autograd.gradcheck(_NoReluMask.apply, args, raise_exception=False)
 
 
-@pytest.mark.parametrize(
-    "a, b", [((2, 1, 1), (2, 2, 3)), ((), (2, 3)), ((4,), (1,)), ((3,), (3,)), ((1, 2), (3, 1))]
-)
+_BROADCAST_CASES = [
+    ((2, 1, 1), (2, 2, 3)),
+    ((), (2, 3)),
+    ((4,), (1,)),
+    ((3,), (3,)),
+    ((1, 2), (3, 1)),
+    ((3,), (2, 1)),
+]
+
+
+def _agrees_with_torch(fn, a, b) -> bool:
+    try:
+        return fn(a, b) == tuple(torch.broadcast_shapes(a, b))
+    except RuntimeError:
+        return False
+
+
+@pytest.mark.parametrize("a, b", _BROADCAST_CASES)
 def test_broadcast_equals_torch_broadcast_shapes(a, b):
-    assert networks._broadcast(a, b) == tuple(torch.broadcast_shapes(a, b))
+    assert _agrees_with_torch(networks._broadcast, a, b)
     with pytest.raises(RuntimeError, match="not broadcastable"):
         networks._broadcast((*a, 2), (*b, 3))
+
+
+def test_broadcast_check_catches_a_left_aligned_broadcast():
+    """Negative control: shapes padded on the right instead of the left disagree with torch."""
+
+    def left_aligned(a, b):
+        n = max(len(a), len(b))
+        return networks._broadcast(tuple(a) + (1,) * (n - len(a)), tuple(b) + (1,) * (n - len(b)))
+
+    assert not all(_agrees_with_torch(left_aligned, a, b) for a, b in _BROADCAST_CASES)
 
 
 def test_double_backward_fails_loudly():
@@ -483,6 +509,23 @@ def test_double_backward_fails_loudly():
     assert gx.shape == x.shape and not gx.requires_grad
 
 
+class _OnceDifferentiable(networks._EnsembleMLPFunction):
+    """Negative control: the backward as first written, under ``once_differentiable``."""
+
+    backward = staticmethod(once_differentiable(networks._EnsembleMLPFunction.backward))
+
+
+def test_double_backward_check_catches_the_once_differentiable_version(monkeypatch):
+    """With ``once_differentiable`` the same call returns a detached gradient without an
+    error: the silent failure ``test_double_backward_fails_loudly`` guards against."""
+    monkeypatch.setattr(networks, "_EnsembleMLPFunction", _OnceDifferentiable)
+    g = torch.Generator().manual_seed(6)
+    net = EnsembleMLP(3, 1, 5, 2, (2,), g)
+    x = torch.randn(2, 4, 3, generator=g, requires_grad=True)
+    (gx,) = torch.autograd.grad(net(x).sum(), x, create_graph=True)
+    assert not gx.requires_grad
+
+
 def test_no_grad_forward_equals_the_recorded_forward():
     g = torch.Generator().manual_seed(5)
     net = EnsembleMLP(6, 1, 9, 2, (2, 3), g)
@@ -490,6 +533,24 @@ def test_no_grad_forward_equals_the_recorded_forward():
     with torch.no_grad():
         plain = net(x)
     assert torch.equal(plain, net(x).detach())
+
+
+def test_no_grad_check_catches_a_no_grad_path_without_the_last_bias(monkeypatch):
+    """Negative control for the test above: a no-grad path that drops the output bias."""
+    real = networks._blocked_forward
+
+    def no_last_bias(x, ws, bs, keep):
+        if not keep:
+            bs = [*bs[:-1], torch.zeros_like(bs[-1])]
+        return real(x, ws, bs, keep)
+
+    monkeypatch.setattr(networks, "_blocked_forward", no_last_bias)
+    g = torch.Generator().manual_seed(5)
+    net = EnsembleMLP(6, 1, 9, 2, (2, 3), g)
+    x = torch.randn(2, 1, 11, 6, generator=g)
+    with torch.no_grad():
+        plain = net(x)
+    assert not torch.equal(plain, net(x).detach())
 
 
 def _adam_run(make_opt, steps=5, seed=7):
