@@ -14,7 +14,8 @@ and the median over the blocks is reported with its quartiles. It was chosen (th
 round) because this VM's matmul rate drifts between about 160 and 340 GFLOP/s within one
 run, so a reference measured seconds away from a step can be off by 2x either way. (Pairing
 single steps with single matmuls was tried first and dropped: a step right after a matmul
-ran 14% slower than in steady state at K = 1, B = 1, median of 12, because the matmul's 48 MB
+ran 13-14% slower than in steady state at K = 1, B = 1, median of 12 (``--diagnostics``,
+part (a)), because the matmul's 48 MB
 evict the step's working set.) The second, conservative fraction is the mean step time
 against the best reference of the whole run (measured before every row), the measure of the
 earlier rounds.
@@ -40,8 +41,13 @@ Both compute the same parameters (checked after the run: equal to float32 roundi
 ``retain_freed_memory()``. On a machine shared with other jobs, use 1 thread or read
 ``lexi_deep/BENCHMARKS.md`` on OpenMP's spin-waiting first.
 
+``--diagnostics`` prints the figures behind the analysis of ``lexi_deep/BENCHMARKS.md``:
+(a) a step right after a reference matmul against a steady-state one, (b) the step time at
+batch 16 (the fixed per-step cost), (c) the largest relative gradient difference between
+``before`` and ``after`` at full size, (d) the member-block size, 1 and 4 MiB against 2 MiB.
+
     python benchmarks/deep.py [--threads N] [--seconds S] [--batches 256 2048]
-                              [--agents 1 16] [--json out.json] [--compare]
+                              [--agents 1 16] [--json out.json] [--compare | --diagnostics]
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ from lexi_deep import (
     ReplayBuffer,
     build_trainer,
     lexisafe_step_matmul_flops,
+    networks,
     retain_freed_memory,
     sampling_generator,
     soft_update,
@@ -184,12 +191,16 @@ def checked_flops(counted: int, cfg: LexiSafeConfig, buf: ReplayBuffer, K: int) 
     return counted
 
 
-def bench(batch: int, K: int, B: int, seconds: float) -> dict:
+def setup(batch: int, K: int, B: int, n_trainers: int = 1):
+    """The benchmark's config, buffer and ``n_trainers`` trainers of one seed."""
     cfg = LexiSafeConfig(batch_size=batch, hidden=128, kappa=(1.0,) * K, n_agents=B)
     buf = ReplayBuffer(dataset(K, np.random.default_rng(0)))
-    tr = build_trainer(
-        cfg, obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K
-    )
+    kw = dict(obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K)
+    return cfg, buf, [build_trainer(cfg, **kw) for _ in range(n_trainers)]
+
+
+def bench(batch: int, K: int, B: int, seconds: float) -> dict:
+    cfg, buf, (tr,) = setup(batch, K, B)
     g = sampling_generator(0)
     tr.update(buf.sample(batch, g, B))  # warm-up
     with FlopCounterMode(display=False) as fc:
@@ -197,7 +208,7 @@ def bench(batch: int, K: int, B: int, seconds: float) -> dict:
     flops = checked_flops(fc.get_total_flops(), cfg, buf, K)
     # Paired with the reference, block by block: steps run back to back for BLOCK_SECONDS
     # (the first step after the reference is not timed: the matmul's 48 MB evict the step's
-    # working set, which made a K = 1, B = 1 step 14% slower), then REF_REPEATS matmuls
+    # working set, which made a K = 1, B = 1 step 13-14% slower), then REF_REPEATS matmuls
     # measure the machine right there (the host's speed drifts by up to 2x within a run).
     a, b = torch.randn(REF_N, REF_N), torch.randn(REF_N, REF_N)
     torch.mm(a, b)
@@ -248,10 +259,8 @@ def bench_compare(batch: int, K: int, B: int, pairs: int) -> list[dict]:
     """``pairs`` alternating single steps of ``before`` and ``after`` on two trainers of one
     seed; one row each (median step time), plus the per-pair ratio after / before and the
     largest parameter difference between the two trainers at the end."""
-    cfg = LexiSafeConfig(batch_size=batch, hidden=128, kappa=(1.0,) * K, n_agents=B)
-    buf = ReplayBuffer(dataset(K, np.random.default_rng(0)))
-    kw = dict(obs_dim=buf.obs_dim, action_dim=buf.action_dim, discrete=False, n_costs=K)
-    trainers = {"before": build_trainer(cfg, **kw), "after": build_trainer(cfg, **kw)}
+    cfg, buf, (tr_before, tr_after) = setup(batch, K, B, 2)
+    trainers = {"before": tr_before, "after": tr_after}
     torch_adam(trainers["before"])
     gens = {v: sampling_generator(0) for v in trainers}
     flops, times = {}, {v: [] for v in trainers}
@@ -349,6 +358,86 @@ def main_compare(args: argparse.Namespace) -> None:
             )
 
 
+def _median_iqr(x) -> str:
+    return f"{np.median(x):.3f} [{np.percentile(x, 25):.3f}, {np.percentile(x, 75):.3f}]"
+
+
+def main_diagnostics(args: argparse.Namespace) -> None:
+    """``--diagnostics``: the figures behind the analysis in ``lexi_deep/BENCHMARKS.md``
+    (third round), each printed with what it measures."""
+    # (a) a step right after a reference matmul against a steady-state step (K = 1, B = 1)
+    _, buf, (tr,) = setup(2048, 1, 1)
+    g = sampling_generator(0)
+    a, b = torch.randn(REF_N, REF_N), torch.randn(REF_N, REF_N)
+    for _ in range(3):
+        tr.update(buf.sample(2048, g, 1))
+    ratios = []
+    for _ in range(12):
+        torch.mm(a, b)
+        t0 = time.perf_counter()
+        tr.update(buf.sample(2048, g, 1))
+        after_mm = time.perf_counter() - t0
+        for _ in range(2):
+            tr.update(buf.sample(2048, g, 1))
+        t0 = time.perf_counter()
+        tr.update(buf.sample(2048, g, 1))
+        ratios.append(after_mm / (time.perf_counter() - t0))
+    print(
+        "(a) K=1 B=1 batch 2048: step after a matmul / steady step, 12 pairs: "
+        + _median_iqr(ratios)
+    )
+    # (b) the fixed per-step cost: batch 16, where the matmuls cost nothing
+    for K in (1, 3):
+        _, buf, (tr,) = setup(16, K, 1)
+        for _ in range(20):
+            tr.update(buf.sample(16, g, 1))
+        ts = []
+        for _ in range(100):
+            batch = buf.sample(16, g, 1)
+            t0 = time.perf_counter()
+            tr.update(batch)
+            ts.append(time.perf_counter() - t0)
+        print(f"(b) batch 16, K={K}, B=1: median step {1e3 * np.median(ts):.2f} ms")
+    # (c) before / after gradients on the same parameters at full size
+    _, buf, (tr,) = setup(2048, 3, 16)
+    batch = buf.sample(2048, sampling_generator(0), 16)
+    crit, grads = tr.critics, {}
+    for v in ("before", "after"):
+        set_variant(v)
+        loss = (crit.q_values(batch.obs, batch.act) ** 2).mean() + (
+            crit.values(batch.obs) ** 2
+        ).mean()
+        params = [*crit.q.parameters(), *crit.v.parameters()]
+        grads[v] = torch.autograd.grad(loss, params)
+        grads[v] += torch.autograd.grad(
+            tr.policy.log_prob(batch.obs, batch.act).mean(), list(tr.policy.parameters())
+        )
+    set_variant("after")
+    rel = max(
+        float((x - y).abs().max() / y.abs().max())
+        for x, y in zip(grads["before"], grads["after"], strict=True)
+    )
+    print(f"(c) K=3 B=16 batch 2048: max |grad before - after| / max |grad after|: {rel:.1e}")
+    # (d) the member-block size, step-for-step pairs against 2 MiB
+    sizes = {"2MiB": 2 * 2**20, "1MiB": 2**20, "4MiB": 4 * 2**20}
+    for K, B in [(1, 1), (3, 1), (1, 16), (3, 16)]:
+        _, buf, trs = setup(2048, K, B, len(sizes))
+        gens = [sampling_generator(0) for _ in trs]
+        times = {v: [] for v in sizes}
+        for rep in range(42 if B == 1 else 10):
+            for (v, size), tr, gen in zip(sizes.items(), trs, gens, strict=True):
+                networks.ACTIVATION_BLOCK_BYTES = size
+                batch = buf.sample(2048, gen, B)
+                t0 = time.perf_counter()
+                tr.update(batch)
+                if rep >= 2:  # two warm-up rounds
+                    times[v].append(time.perf_counter() - t0)
+        networks.ACTIVATION_BLOCK_BYTES = sizes["2MiB"]
+        base = np.array(times["2MiB"])
+        cells = [f"{v}/2MiB {_median_iqr(np.array(times[v]) / base)}" for v in ("1MiB", "4MiB")]
+        print(f"(d) K={K} B={B} block size, per-pair time ratio: " + "; ".join(cells))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
@@ -358,11 +447,17 @@ def main() -> None:
     ap.add_argument("--json", type=str, default=None)
     ap.add_argument("--compare", action="store_true", help="before / after the speed fixes")
     ap.add_argument("--pairs", type=int, default=30, help="--compare: alternating step pairs")
+    ap.add_argument(
+        "--diagnostics", action="store_true", help="the analysis figures of BENCHMARKS.md"
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     retain_freed_memory()
     if args.compare:
         main_compare(args)
+        return
+    if args.diagnostics:
+        main_diagnostics(args)
         return
     # The reference is measured before every row and the best of all of them is used: this
     # machine's attainable matmul rate varies by 2x from minute to minute (a shared VM), and

@@ -47,8 +47,9 @@ ACTIVATION_BLOCK_BYTES = 2 * 2**20
 """Members are run in blocks whose widest activation takes at most this many bytes (and at
 least one member per block). The project's machine has a 2 MiB L2 cache per core; with two
 threads each core holds half of a block's rows, so a layer's 2 MiB input and output fit in
-the two L2 caches together. 1, 2 and 4 MiB were compared step for step (paired medians,
-``lexi_deep/BENCHMARKS.md``): 1 MiB 2-8% and 4 MiB 0-4% slower than 2 MiB."""
+the two L2 caches together. 1, 2 and 4 MiB were compared step for step
+(``python benchmarks/deep.py --diagnostics``, part (d); ``lexi_deep/BENCHMARKS.md``):
+1 MiB is 4-13% slower than 2 MiB; 4 MiB is level for 16 agents and 1-4% slower for one."""
 
 
 def _broadcast(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
