@@ -39,9 +39,9 @@ def retain_freed_memory(enable: bool = True) -> bool:
 def _mlp_matmul_flops(dims: list[int]) -> tuple[int, int]:
     """Per sample and member: (forward, backward) matmul FLOPs of an MLP with layer widths
     ``dims``. Forward ``2 d_i d_{i+1}`` per layer; backward the weight gradient (the same
-    again) for every layer plus the input gradient for every layer but the first (the data
-    needs no gradient, and it is not computed) and but a one-unit layer's: that rank-one
-    product ``g w^T`` is computed as a broadcast multiplication, not a matmul
+    again) for every layer, plus the input gradient for every layer except two: the first
+    (the data needs no gradient, and it is not computed) and a one-unit layer, whose
+    rank-one product ``g w^T`` is computed as a broadcast multiplication, not a matmul
     (``lexi_deep.networks``), so it is not counted (``2 d_i`` per sample, under 1% of a
     step)."""
     layers = [2 * a * b for a, b in zip(dims[:-1], dims[1:], strict=True)]
