@@ -30,7 +30,6 @@ from .data import (
     uniform_behaviour,
 )
 from .data import concatenate as concatenate_datasets
-from .decomposition import ColumnPool
 from .envs import ENV_IDS, TabularCMDPEnv, make_env, register_envs
 from .errors import (
     InfeasibleError,
@@ -75,6 +74,7 @@ from .generators import (
     state_count_family,
 )
 from .solvers import (
+    ColumnPool,
     Duals,
     KLBall,
     LexicographicResult,

@@ -541,12 +541,12 @@ def test_lexicographic_decomposition_hand_example_support_and_raise():
 def test_lexicographic_decomposition_hold_tolerance_matters(monkeypatch):
     """Negative control: holding a relaxed stage loosely (1e-3 c_max / (1-gamma) instead of
     HOLD_RTOL) moves the answer away from the LP's exact optimal face."""
-    import lexi_tabular.decomposition as dec
+    import lexi_tabular.solvers.lexicographic as lex
 
     m = garnet(25, 4, 3, K=3, gamma=0.9, rng=0)
     kap = lex_cases(m)["relaxed"]
     a = solve_lexicographic(m, kappa=kap, on_infeasible="relax")
-    monkeypatch.setattr(dec, "HOLD_RTOL", 1e-3)
+    monkeypatch.setattr(lex, "HOLD_RTOL", 1e-3)
     b = solve_lexicographic(m, kappa=kap, on_infeasible="relax", backend="decomposition")
     assert not close(a.solution.J_r, b.solution.J_r, 1.0, 1e-6)
 
@@ -577,8 +577,7 @@ def test_direct_clarabel_agrees_with_cvxpy_and_highs():
 
 # ---------------------------------------------------------------------- sweeps
 def test_sweep_reuses_the_program_and_equals_fresh_solves():
-    from lexi_tabular.decomposition import ColumnPool
-    from lexi_tabular.solvers import OccupancyProgram
+    from lexi_tabular.solvers import ColumnPool, OccupancyProgram
 
     m = model(S=20, A=4, K=2, gamma=0.9, seed=13)
     inf = np.full(2, np.inf)

@@ -1,6 +1,6 @@
 """The occupancy LP decomposed over deterministic policies (column generation), for large models.
 
-The CMDP LP of :mod:`lexi_tabular.solvers` has the same optimum as its Dantzig-Wolfe master
+The CMDP LP of :mod:`.program` has the same optimum as its Dantzig-Wolfe master
 over the vertices of the flow polytope, the occupancies of deterministic policies::
 
     max_{w in simplex}  sum_k w_k J_f(pi_k)   s.t.  sum_k w_k J_c_j(pi_k) <= kappa_j.
@@ -19,45 +19,37 @@ policy is recovered from the mixed occupancy ``sum_k w_k d^{pi_k}`` and evaluate
 Infeasible constraints are found by a phase 1 (minimise the total slack over the same
 columns); a support restriction becomes a restricted action set in policy iteration.
 
-**Lexicographic stages** (:func:`solve_lexicographic_decomposition`, Definition 3,
-``definition_3``). One :class:`ColumnPool` serves every stage, so the columns found at one
-stage seed the next. Stage ``j`` minimises ``J_c[order[j]]`` over the mixtures meeting the
-earlier stages' constraints. A stage held at its optimum (relaxed, ``slack = 0``) adds the
-row ``sum_k w_k J_c_j(pi_k) <= optimum_j + HOLD_RTOL * c_max / (1 - gamma)`` to every
-later master. Since the master ranges over *all* mixtures of deterministic policies (the
-whole occupancy polytope), this row is exactly the optimal face of that stage, up to the
-stated tolerance (``HOLD_RTOL = 1e-12``), which only absorbs rounding so that the earlier
-stage's optimal mixture stays feasible; the master's HiGHS feasibility tolerance (1e-10,
-absolute, in J units) applies on top. A hold moves later optima by about ``lambda * hold``
-for the held row's multiplier ``lambda``: with 1e-9 instead of 1e-12 the final J_r moved
-by 2e-7 on a 30-state model; with 1e-12 the two backends agree to ~2e-10 (the LP backend
-holds a stage by fixing its exact optimal face, tests/test_solvers.py). The row is not a
-column filter: a point of the face may mix columns on either side of the optimum.
+Lexicographic stages run through :mod:`.lexicographic`, which holds a relaxed stage by a
+master row (:data:`~.base.HOLD_RTOL`); one :class:`ColumnPool` serves every stage.
 """
 
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy.optimize import linprog
 
-from .cmdp import TabularCMDP
-from .errors import InfeasibleError, SolverError
-from .evaluation import evaluate, occupancy, policy_iteration
+from ..cmdp import TabularCMDP
+from ..errors import InfeasibleError, SolverError
+from ..evaluation import evaluate, occupancy, policy_iteration
+from . import statuses
+from .base import (
+    Duals,
+    KLBall,
+    Solution,
+    Support,
+    check_exact,
+    check_support,
+    diagnose_infeasible,
+    objective_signal,
+    policy_from_occupancy,
+)
 
-__all__ = [
-    "ColumnPool",
-    "solve_cmdp_decomposition",
-    "solve_lexicographic_decomposition",
-    "HOLD_RTOL",
-]
+__all__ = ["ColumnPool", "solve_cmdp_decomposition"]
 
-#: A lexicographic stage held at its optimum is held at ``optimum + HOLD_RTOL * c_max/(1-gamma)``.
-HOLD_RTOL = 1e-12
 #: HiGHS tolerances of the restricted master LP.
 _MASTER_TOL = 1e-10
 
@@ -70,7 +62,7 @@ class ColumnPool:
 
     Args:
         cmdp: the model.
-        restrict: ``None`` or a :class:`lexi_tabular.solvers.Support` (restricted actions).
+        restrict: ``None`` or a :class:`~.base.Support` (restricted actions).
         tol: pricing tolerance, relative to ``max|pricing signal| / (1 - gamma)``.
         max_rounds: pricing rounds per solve before ``SolverError``.
     """
@@ -83,8 +75,6 @@ class ColumnPool:
         tol: float = 1e-10,
         max_rounds: int = 500,
     ):
-        from .solvers import KLBall, Support, _check_support
-
         if isinstance(restrict, KLBall):
             raise ValueError(
                 "backend='decomposition' handles Support restrictions only; the KL "
@@ -99,7 +89,7 @@ class ColumnPool:
         mask = None if restrict is None else restrict.allowed(cmdp)
         self.pi_b = None if restrict is None else restrict.behaviour(cmdp)
         if mask is not None:
-            _check_support(cmdp, mask)
+            check_support(cmdp, mask)
             mask = mask | ~mask.any(axis=1, keepdims=True)  # unreachable empty rows: any action
         self.mask = mask
         self.acts: list[np.ndarray] = []  # (S,) int32 per column
@@ -140,25 +130,8 @@ class ColumnPool:
         return out
 
     def _signal(self, maximize: Any) -> tuple[np.ndarray, float, str, Any]:
-        cmdp = self.cmdp
-        if isinstance(maximize, str):
-            if maximize != "reward":
-                raise ValueError(
-                    f"maximize: expected 'reward', a cost index or an array, got {maximize!r}"
-                )
-            return np.asarray(cmdp.r), 1.0, "J_r", "r"
-        if isinstance(maximize, (int, np.integer)):
-            j = int(maximize)
-            if not 0 <= j < cmdp.K:
-                raise ValueError(f"maximize: cost index {j} out of range for K = {cmdp.K}")
-            return -np.asarray(cmdp.c[j]), -1.0, f"J_c[{j}]", ("c", j)
-        arr = np.asarray(maximize, dtype=np.float64)
-        if arr.shape != (cmdp.S, cmdp.A) or not np.isfinite(arr).all():
-            raise ValueError(
-                f"maximize: an array must be finite with shape ({cmdp.S}, {cmdp.A}), "
-                f"got {arr.shape}"
-            )
-        return arr, 1.0, "<d, f>/(1-gamma)", None
+        obj = objective_signal(self.cmdp, maximize)
+        return obj.f, obj.sign, obj.label, obj.key
 
     def _cost_returns(self, j: int) -> np.ndarray:
         return self.returns(np.asarray(self.cmdp.c[j]), ("c+", j))
@@ -196,7 +169,7 @@ class ColumnPool:
                 "dual_feasibility_tolerance": _MASTER_TOL,
             },
         )
-        if res.status != 0:
+        if statuses.outcome(statuses.LINPROG, res.status) != statuses.OPTIMAL:
             raise SolverError(
                 f"column generation: master LP status {res.status} ({res.message})",
                 solver="HIGHS",
@@ -286,23 +259,16 @@ class ColumnPool:
         )
 
     def _diagnose(self, rows: list[tuple[int, float]]) -> None:
-        held: list[tuple[int, float]] = []
-        for j, kap in rows:
-            least = self.solve(j, held)["objective"]
-            if least > kap + 1e-9 * max(1.0, abs(kap)):
-                raise InfeasibleError(
-                    f"constraint J_c[{j}] <= {kap!r} cannot be met: the least "
-                    f"achievable J_c[{j}] is {least!r}",
-                    constraint=f"J_c[{j}]",
-                    least_value=float(least),
-                )
-            held.append((j, kap))
+        cons = dict(rows)
+
+        def least_given(j: int, held: list[int]) -> float:
+            return self.solve(j, [(i, cons[i]) for i in held])["objective"]
+
+        diagnose_infeasible(least_given, cons)
 
     # ------------------------------------------------------------------ results
-    def solution(self, out: dict[str, Any], cost_idx: Sequence[int], t0: float):
-        """The :class:`lexi_tabular.solvers.Solution` of a :meth:`solve` result."""
-        from .solvers import Duals, Solution, SolverInaccurateWarning, policy_from_occupancy
-
+    def solution(self, out: dict[str, Any], cost_idx: Sequence[int], t0: float) -> Solution:
+        """The :class:`~.base.Solution` of a :meth:`solve` result."""
         cmdp = self.cmdp
         S, A, K = cmdp.S, cmdp.A, cmdp.K
         d = np.zeros((S, A))
@@ -315,38 +281,25 @@ class ColumnPool:
         for j, lam in zip(cost_idx, out["lam"], strict=True):
             lam_full[j] = max(lam_full[j], lam)
         V = out["V"] if out["V"] is not None else np.full(S, np.nan)
-        label, objective = out["label"], out["objective"]
         sol = Solution(
             policy=ev.policy,
             occupancy=ev.occupancy,
             J_r=ev.J_r,
             J_c=ev.J_c,
-            objective=objective,
+            objective=out["objective"],
             duals=Duals(cost=lam_full, value=np.asarray(V)),
             status="optimal",
             solver="column generation",
             solve_time=time.perf_counter() - t0,
             tried=("column generation",),
+            info={
+                "columns": int((out["w"] > 0).sum()),
+                "pool": len(self.acts),
+                "rounds": out["rounds"],
+            },
         )
-        if label == "J_r":
-            exact = ev.J_r
-        elif label.startswith("J_c["):
-            exact = float(ev.J_c[int(label[4:-1])])
-        else:
-            exact = objective
         scale = max(cmdp.r_max, cmdp.c_max, 1e-12) / (1.0 - cmdp.gamma)
-        if abs(exact - objective) > 1e-7 * max(abs(exact), 1e-3 * scale):
-            warnings.warn(
-                f"column generation: exact evaluation gives {label} = {exact!r}, the "
-                f"master {objective!r}",
-                SolverInaccurateWarning,
-                stacklevel=3,
-            )
-        object.__setattr__(
-            sol,
-            "info",
-            {"columns": int((out["w"] > 0).sum()), "pool": len(self.acts), "rounds": out["rounds"]},
-        )
+        check_exact(sol, out["label"], 1e-3 * scale)
         return sol
 
 
@@ -367,7 +320,7 @@ def solve_cmdp_decomposition(
         restrict: ``None`` or a ``Support`` (a ``KLBall`` is not linear: ``ValueError``).
         tol: pricing tolerance, relative to ``max|signal| / (1 - gamma)``.
         pool: a :class:`ColumnPool` of ``cmdp`` to reuse (sweeps); its restriction wins.
-    Returns a :class:`lexi_tabular.solvers.Solution` with ``solver = "column generation"``;
+    Returns a :class:`~.base.Solution` with ``solver = "column generation"``;
     ``sol.info`` holds the number of columns in the optimal mixture, the pool size and the
     pricing rounds.
     """
@@ -382,73 +335,3 @@ def solve_cmdp_decomposition(
     rows = sorted(cons.items())
     out = pool.solve(maximize, rows)
     return pool.solution(out, [j for j, _ in rows], t0)
-
-
-def solve_lexicographic_decomposition(
-    cmdp: TabularCMDP,
-    order: tuple[int, ...],
-    kap: np.ndarray,
-    slack: float,
-    restrict: Any,
-    on_infeasible: str,
-    *,
-    tol: float = 1e-10,
-    max_rounds: int = 500,
-):
-    """``solve_lexicographic(..., backend="decomposition")`` (arguments validated there).
-
-    Stage thresholds: ``kappa_j`` for a feasible stage; for a relaxed one
-    ``optimum + slack`` if ``slack > 0``, else ``optimum + HOLD_RTOL * c_max / (1-gamma)``
-    (the stage held on its optimal face; module doc). ``StageResult.threshold`` reports
-    the row actually used.
-    """
-    from .solvers import LexicographicResult, StageResult, _stage_status
-
-    pool = ColumnPool(cmdp, restrict, tol=tol, max_rounds=max_rounds)
-    hold = HOLD_RTOL * max(cmdp.c_max, 1e-12) / (1.0 - cmdp.gamma)
-    rows: list[tuple[int, float]] = []
-    pending: list[dict[str, Any]] = []
-    for pos, j in enumerate(order):
-        t0 = time.perf_counter()
-        out = pool.solve(j, rows)
-        sol = pool.solution(out, [i for i, _ in rows], t0)
-        optimum = float(out["objective"])
-        kj = float(kap[j])
-        relaxed, name = _stage_status(cmdp, pos, j, optimum, kj, on_infeasible)
-        mult = -np.asarray(out["lam"], dtype=np.float64)
-        held = relaxed and slack == 0
-        if not relaxed:
-            threshold = kj
-        else:
-            threshold = optimum + (slack if slack > 0 else hold)
-        if np.isfinite(threshold):
-            rows.append((j, threshold))
-        pending.append(
-            dict(
-                cost=j,
-                kappa=kj,
-                optimum=optimum,
-                threshold=float(threshold),
-                relaxed=bool(relaxed),
-                held_on_face=bool(held),
-                multipliers=mult,
-                solution=sol,
-            )
-        )
-    t0 = time.perf_counter()
-    out = pool.solve("reward", rows)
-    final = pool.solution(out, [i for i, _ in rows], t0)
-    info = dict(final.info)
-    info["rounds_total"] = pool.rounds
-    object.__setattr__(final, "info", info)
-    tol_b = 1e-7 * max(cmdp.c_max, 1e-12) / (1 - cmdp.gamma)
-    stages = []
-    for p in pending:
-        j = p["cost"]
-        binding = bool(
-            abs(final.J_c[j] - p["threshold"]) <= tol_b
-            or final.duals.cost[j] > 1e-9
-            or p["held_on_face"]
-        )
-        stages.append(StageResult(binding=binding, **p))
-    return LexicographicResult(order=order, stages=tuple(stages), solution=final)

@@ -1,0 +1,59 @@
+"""``solve_cmdp``: the optimum of the CMDP occupancy program (eq_2 with its restriction),
+by either backend."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..cmdp import TabularCMDP
+from .base import BACKENDS, Restriction, Solution, parse_constraints
+from .decomposition import solve_cmdp_decomposition
+from .program import OccupancyProgram, solve_lp
+
+__all__ = ["solve_cmdp"]
+
+
+def solve_cmdp(
+    cmdp: TabularCMDP,
+    *,
+    maximize: Any = "reward",
+    constraints: Any = None,
+    restrict: Restriction = None,
+    solver: str | None = None,
+    backend: str = "lp",
+    program: OccupancyProgram | None = None,
+) -> Solution:
+    """The optimum of the CMDP occupancy program (package doc; eq_2 with its restriction).
+
+    Args:
+        cmdp: the model.
+        maximize: ``"reward"`` (maximise ``J_r``), a cost index ``j`` (*minimise*
+            ``J_c_j``), or an ``(S, A)`` signal to maximise.
+        constraints: ``None`` (the model's ``kappa``), a mapping ``{j: kappa_j}``, or a
+            ``(K,)`` array; ``inf`` thresholds are no constraint.
+        restrict: ``None``, :class:`Support` or :class:`KLBall`.
+        solver: ``"HIGHS"`` (LP default) or ``"CLARABEL"``; for KL programs ``"CLARABEL"``
+            (default) or ``"SCS"``. The other one is the fallback.
+        backend: ``"lp"`` (the occupancy program, :mod:`.program`) or ``"decomposition"``
+            (column generation over deterministic policies, :mod:`.decomposition`, for
+            large models).
+        program: a prebuilt :class:`OccupancyProgram` for ``cmdp`` and ``restrict`` (sweeps;
+            its restriction is used), or for ``backend="decomposition"`` a
+            :class:`~.decomposition.ColumnPool` whose columns are reused.
+
+    Raises:
+        InfeasibleError: names the first constraint (by cost index) whose least achievable
+            value, given the restriction and the lower-indexed constraints, exceeds kappa.
+        SolverError: after the fallback solver also failed.
+    """
+    cons = parse_constraints(cmdp, constraints)
+    if backend == "decomposition":
+        return solve_cmdp_decomposition(
+            cmdp, maximize=maximize, constraints=cons, restrict=restrict, pool=program
+        )
+    if backend != "lp":
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    prog = program if program is not None else OccupancyProgram(cmdp, restrict, warm_start=False)
+    if prog.cmdp is not cmdp:
+        raise ValueError("program: built for another model")
+    return solve_lp(prog, maximize, cons, solver=solver)
