@@ -6,7 +6,7 @@ matmul) are counted by ``torch.utils.flop_counter.FlopCounterMode``; the achieve
 is reported as a fraction of a large float32 matmul's rate (2048^3, the same thread count)
 measured in the same run. Figures are reported, not asserted.
 
-Two fractions are printed. The *paired fraction* is the measure for the issue's target
+Two fractions are printed. The *paired fraction* is the measure for the speed target
 (at least 0.40 at batch 2048): steps run back to back in blocks of ``BLOCK_SECONDS`` (the
 first step after the reference untimed), each block is followed by ``REF_REPEATS``
 reference matmuls, each block gives (its FLOP rate) / (the median of those matmuls' rates),

@@ -1,4 +1,4 @@
-"""Speed of the exact solvers (issue 3): ``python benchmarks/solvers.py [--sizes 100 1000]``.
+"""Speed of the exact solvers: ``python benchmarks/solvers.py [--sizes 100 1000]``.
 
 Garnet CMDPs (A = 10, branching 5, gamma = 0.95) with one binding constraint (kappa half
 way between the least achievable cost and the reward-greedy policy's cost). For each S:

@@ -74,8 +74,9 @@ class LexiSafeConfig:
     cost_order: tuple[int, ...] | None = None
     """Lexicographic priority: dataset cost columns, most important first; None = 0, 1, ..."""
     alpha: float = 0.1
-    """Exponential smoothing alpha of the cost estimate (Algorithm 2, line 10); 1 = no
-    smoothing, i.e. Algorithm 1's raw batch estimate. Not in the paper's table."""
+    """Exponential smoothing alpha of the cost estimate (``alg:lexisafe_multi_single_theta_clean
+    L10``); 1 = no smoothing, i.e. ``alg:algorithm``'s raw batch estimate. Not in the paper's
+    table."""
     lambda_init: float = 0.0
     """Initial value of every Lagrange multiplier lambda_j (>= 0)."""
     schedule: str = "interleaved"

@@ -49,7 +49,7 @@ class TabularEvaluation:
 
     Attributes:
         policy: the ``(S, A)`` table.  values: ``lexi_tabular.evaluation.PolicyValues``.
-        J_r, J_c: discounted returns (DESIGN.md units).
+        J_r, J_c: discounted returns, unnormalised: ``J = <d, nu> / (1 - gamma)``.
         normalized_reward: ``(J_r - r_min) / (r_max - r_min)`` when both are given, else NaN.
         normalized_cost: ``J_c / kappa`` per cost (DSRL's normalised cost; NaN where kappa
             is infinite or zero).

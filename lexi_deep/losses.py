@@ -112,11 +112,12 @@ def reward_phase_policy_loss(
 def lagrange_update(
     lam: torch.Tensor, cost_estimate: torch.Tensor, kappa: torch.Tensor, lr: float
 ) -> torch.Tensor:
-    """``lambda <- max(0, lambda + nu_lambda (C - kappa))`` (Algorithm 1 line 13,
-    Algorithm 2 line 12)."""
+    """``lambda <- max(0, lambda + nu_lambda (C - kappa))`` (``alg:algorithm L13``,
+    ``alg:lexisafe_multi_single_theta_clean L12``)."""
     return torch.clamp(lam + lr * (cost_estimate - kappa), min=0.0)
 
 
 def smooth_cost_estimate(c_tilde: torch.Tensor, c_hat: torch.Tensor, alpha: float) -> torch.Tensor:
-    """``tilde C <- (1 - alpha) tilde C + alpha C_hat`` (Algorithm 2, line 10)."""
+    """``tilde C <- (1 - alpha) tilde C + alpha C_hat``
+    (``alg:lexisafe_multi_single_theta_clean L10``)."""
     return (1.0 - alpha) * c_tilde + alpha * c_hat

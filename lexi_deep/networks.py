@@ -47,9 +47,8 @@ ACTIVATION_BLOCK_BYTES = 2 * 2**20
 """Members are run in blocks whose widest activation takes at most this many bytes (and at
 least one member per block). The project's machine has a 2 MiB L2 cache per core; with two
 threads each core holds half of a block's rows, so a layer's 2 MiB input and output fit in
-the two L2 caches together. 1, 2 and 4 MiB were compared step for step
-(``python benchmarks/deep.py --diagnostics``, part (d); ``lexi_deep/BENCHMARKS.md``):
-1 MiB is 4-13% slower than 2 MiB; 4 MiB is level for 16 agents and 1-4% slower for one."""
+the two L2 caches together. ``python benchmarks/deep.py --diagnostics`` (part (d)) compares
+1, 2 and 4 MiB step for step; ``lexi_deep/BENCHMARKS.md`` has the figures."""
 
 
 def _broadcast(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
@@ -219,8 +218,8 @@ class EnsembleMLP(nn.Module):
         view, not a copy), then ``_EnsembleMLPFunction`` when a gradient is needed and the
         same blocked forward without saved activations otherwise; one reshape at the end.
         Per layer and block: one ``bmm`` and the bias added in place on its output (not
-        ``baddbmm``, which first copies the broadcast bias into its output; measured 4-11%
-        slower per training step), then an in-place ReLU."""
+        ``baddbmm``, which first copies the broadcast bias into its output; compared in
+        ``lexi_deep/BENCHMARKS.md``), then an in-place ReLU."""
         lead = _broadcast(x.shape[:-2], self.members)
         n = x.shape[-2]
         h = x.expand(*lead, *x.shape[-2:]).reshape(-1, n, x.shape[-1])
@@ -383,7 +382,7 @@ class GaussianPolicy(nn.Module):
 
         The expression of ``torch.distributions.Normal.log_prob``, written out: building the
         distribution object validates its arguments with several extra tensor passes per call
-        (about 0.2 ms of a 3 ms policy phase at batch 2048); the values are the same bits
+        (``lexi_deep/BENCHMARKS.md``); the values are the same bits
         (``tests/test_deep_units.py``)."""
         mean, std = self.mean_std(obs)
         var = std**2

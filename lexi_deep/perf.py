@@ -18,11 +18,11 @@ def retain_freed_memory(enable: bool = True) -> bool:
 
     glibc serves allocations above its mmap threshold (at most 32 MB) with fresh ``mmap``
     pages and unmaps them on free, so every training step that allocates large activations
-    (B batched agents at batch 2048: 67 MB tensors) page-faults on first touch: 3.8e5 minor
-    faults per step measured at B = 16, batch 2048, which made a batched agent 1.7x slower
-    than one agent alone. ``enable=True`` sets ``M_MMAP_MAX = 0`` (serve everything from the
-    heap) and ``M_TRIM_THRESHOLD`` to 2 GB (never shrink it), so steps reuse the same pages;
-    the cost is that the process keeps its peak memory. ``enable=False`` restores glibc's
+    (B batched agents at batch 2048: 67 MB tensors) page-faults on first touch, which makes
+    a batched agent slower than one agent alone (``lexi_deep/BENCHMARKS.md``).
+    ``enable=True`` sets ``M_MMAP_MAX = 0`` (serve everything from the heap) and
+    ``M_TRIM_THRESHOLD`` to 2 GB (never shrink it), so steps reuse the same pages; the cost
+    is that the process keeps its peak memory. ``enable=False`` restores glibc's
     defaults. Returns whether the setting was applied (False off glibc/Linux).
     """
     if not sys.platform.startswith("linux"):

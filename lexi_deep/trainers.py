@@ -10,8 +10,8 @@ Implementation choices the paper leaves open (each documented where it is made):
 - Critic order per step: Q step on eq_3/eq_5 (bootstrapping from the current V), V step on
   eq_4/eq_6 (regressing on the target Q) -- one Adam step on the sum, which is the same as two
   steps since the two losses share no parameters. Advantages and the cost estimate C_hat then
-  use the *updated* V (Algorithm 1 computes A after the critic updates) and the target Q from
-  before its soft update.
+  use the *updated* V (``alg:algorithm L10`` computes A after the critic updates) and the
+  target Q from before its soft update.
 - Twin critics: the reward takes the min over its two Q networks, each cost the max
   (pessimistic for both).
 - One Adam state per policy phase (phase j's step is its own SGD step in the algorithms).
@@ -71,8 +71,8 @@ class _LeanAdam(torch.optim.Adam):
 
     ``step()`` builds the lists of one parameter group and calls ``torch._foreach_add_`` and
     ``torch._fused_adam_`` exactly as ``torch.optim.adam._fused_adam`` does, without the
-    per-call bookkeeping of ``torch.optim`` (about 0.15 ms of a 0.2 ms step measured at
-    batch 16, four to six optimiser steps per training step). The state (``step``,
+    per-call bookkeeping of ``torch.optim`` (most of an optimiser step's time at small
+    batches; ``lexi_deep/BENCHMARKS.md``). The state (``step``,
     ``exp_avg``, ``exp_avg_sq``, created as ``Adam._init_group`` creates them) and the
     ``state_dict`` are ``torch.optim.Adam``'s; parameters are bit-for-bit those of
     ``torch.optim.Adam(fused=True)`` (``tests/test_deep_units.py``). ``zero_grad`` sets the
@@ -382,19 +382,20 @@ class LexiSafeTrainer(IQLTrainer):
         )
 
     def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of Algorithm 2 (Algorithm 1 when K = 1 and alpha = 1)."""
+        """One gradient step of ``alg:lexisafe_multi_single_theta_clean`` (``alg:algorithm``
+        when K = 1 and alpha = 1); comments name its lines (``L4-L7`` etc.)."""
         cfg = self.config
-        adv, v_new, info = self.critic_step(batch)  # lines 4-8
-        c_hat = v_new[:, 1:].mean(-1)  # line 9: (G, K)
+        adv, v_new, info = self.critic_step(batch)  # L4-L7
+        c_hat = v_new[:, 1:].mean(-1)  # L9: (G, K)
         if self.c_tilde_started:
-            self.c_tilde = smooth_cost_estimate(self.c_tilde, c_hat, cfg.alpha)  # line 10
+            self.c_tilde = smooth_cost_estimate(self.c_tilde, c_hat, cfg.alpha)  # L10
         else:
             self.c_tilde, self.c_tilde_started = c_hat.clone(), True
         self.lam = lagrange_update(self.lam, self.c_tilde, self.kappa, cfg.lambda_lr)  # 12
         if cfg.schedule == "interleaved":
-            for j in range(self.K):  # lines 11-14
+            for j in range(self.K):  # L11-L14
                 info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)
-            info["policy_loss_reward"] = self._reward_phase(batch, adv)  # lines 15-17
+            info["policy_loss_reward"] = self._reward_phase(batch, adv)  # L15-L17
         elif self.phase < self.K:
             j = self.phase
             info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)
