@@ -39,7 +39,14 @@ from .trainers import (
     build_policy,
     build_trainer,
 )
-from .training import TrainResult, load_checkpoint, sampling_generator, save_checkpoint, train
+from .training import (
+    InvalidCheckpointError,
+    TrainResult,
+    load_checkpoint,
+    sampling_generator,
+    save_checkpoint,
+    train,
+)
 
 __all__ = [
     "ALGORITHMS",
@@ -74,6 +81,7 @@ __all__ = [
     "lexisafe_step_matmul_flops",
     "mean_and_se",
     "load_checkpoint",
+    "InvalidCheckpointError",
     "policy_table",
     "retain_freed_memory",
     "reward_phase_policy_loss",

@@ -22,7 +22,15 @@ from .buffer import ReplayBuffer, safe_trajectory_mask
 from .config import LexiSafeConfig
 from .trainers import ALGORITHMS, NonFiniteLossError, build_trainer
 
-__all__ = ["TrainResult", "train", "sampling_generator", "save_checkpoint", "load_checkpoint"]
+__all__ = [
+    "TrainResult",
+    "train",
+    "sampling_generator",
+    "save_checkpoint",
+    "load_checkpoint",
+    "InvalidCheckpointError",
+    "CHECKPOINT_KEYS",
+]
 
 
 @dataclass
@@ -66,9 +74,42 @@ def save_checkpoint(
     os.replace(tmp, path)
 
 
+class InvalidCheckpointError(ValueError):
+    """A checkpoint file that cannot be read as one written by ``save_checkpoint``."""
+
+
+#: The entries of a checkpoint written by ``save_checkpoint``.
+CHECKPOINT_KEYS = ("trainer", "generator", "step", "config", "algorithm")
+
+
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a checkpoint written by ``save_checkpoint``."""
-    return torch.load(path, weights_only=False)
+    """Read a checkpoint written by ``save_checkpoint``.
+
+    Loaded with ``torch.load(..., weights_only=True)``: a checkpoint holds tensors and plain
+    Python values only (the config as a dict of numbers, strings and tuples; the sampling
+    generator's state as a uint8 tensor), so a file that carries any other pickled object
+    is refused instead of being executed. Checkpoints are files people pass around.
+
+    Raises:
+        InvalidCheckpointError: the file is missing, truncated, not a checkpoint, or
+            carries objects other than tensors and plain values (names the file).
+    """
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, weights_only=True)
+    except FileNotFoundError:
+        raise InvalidCheckpointError(f"{path}: no such checkpoint file") from None
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ...
+        raise InvalidCheckpointError(
+            f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:200]}); "
+            "checkpoints hold tensors and plain values only and are loaded with "
+            "weights_only=True"
+        ) from exc
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in CHECKPOINT_KEYS):
+        raise InvalidCheckpointError(
+            f"{path}: not a lexi_deep checkpoint (expected a dict with keys {CHECKPOINT_KEYS})"
+        )
+    return ckpt
 
 
 def train(

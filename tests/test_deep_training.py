@@ -14,6 +14,7 @@ from lexi_deep import (
     ALGORITHMS,
     BCTrainer,
     GaussianPolicy,
+    InvalidCheckpointError,
     LexiSafeConfig,
     LexiSafeTrainer,
     NonFiniteLossError,
@@ -308,6 +309,49 @@ def test_resume_refuses_another_config(tmp_path):
     _run(BASE, 2, checkpoint_path=ck)
     with pytest.raises(ValueError, match="another config"):
         _run(dataclasses.replace(BASE, gamma=0.5), 4, checkpoint_path=ck, resume=True)
+
+
+class _Payload:
+    """A pickled object whose unpickling creates a file: what a crafted checkpoint carries."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_crafted_checkpoint_runs_nothing(tmp_path):
+    ck = tmp_path / "ck.pt"
+    _run(BASE, 2, checkpoint_path=ck)
+    good = torch.load(ck, weights_only=True)
+    marker = tmp_path / "executed"
+    good["config"] = _Payload(marker)
+    torch.save(good, tmp_path / "evil.pt")
+    with pytest.raises(InvalidCheckpointError, match="evil.pt"):
+        load_checkpoint(tmp_path / "evil.pt")
+    with pytest.raises(InvalidCheckpointError):
+        _run(BASE, 4, checkpoint_path=tmp_path / "evil.pt", resume=True)
+    assert not marker.exists()
+    # negative control: the same file loaded the unsafe way does run the payload
+    torch.load(tmp_path / "evil.pt", weights_only=False)
+    assert marker.exists()
+
+
+def test_truncated_or_foreign_checkpoints_are_named_errors(tmp_path):
+    ck = tmp_path / "ck.pt"
+    _run(BASE, 2, checkpoint_path=ck)
+    data = ck.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    for name, match in (
+        ("cut.pt", "not a readable"),
+        ("other.pt", "not a lexi_deep"),
+        ("missing.pt", "no such"),
+    ):
+        with pytest.raises(InvalidCheckpointError, match=match):
+            load_checkpoint(tmp_path / name)
+    assert load_checkpoint(ck)["step"] == 2
 
 
 def test_metrics_jsonl(tmp_path):
