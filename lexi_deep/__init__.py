@@ -5,6 +5,7 @@ from .config import LOSS_VARIANTS, SCHEDULES, LexiSafeConfig, episodic_to_value_
 from .evaluation import (
     RolloutEvaluation,
     TabularEvaluation,
+    compare_to_optimum,
     evaluate_gym,
     evaluate_tabular,
     mean_and_se,
@@ -76,6 +77,7 @@ __all__ = [
     "episodic_to_value_threshold",
     "evaluate_gym",
     "evaluate_tabular",
+    "compare_to_optimum",
     "expectile_loss",
     "lagrange_update",
     "lexisafe_step_matmul_flops",

@@ -10,6 +10,8 @@ import numpy as np
 import torch
 
 from lexi_tabular.cmdp import TabularCMDP
+from lexi_tabular.compare import OptimumComparison
+from lexi_tabular.compare import compare_to_optimum as _compare_table
 from lexi_tabular.evaluation import PolicyValues, evaluate
 
 __all__ = [
@@ -17,6 +19,7 @@ __all__ = [
     "RolloutEvaluation",
     "policy_table",
     "evaluate_tabular",
+    "compare_to_optimum",
     "evaluate_gym",
     "mean_and_se",
 ]
@@ -83,6 +86,24 @@ def evaluate_tabular(
         float("nan") if r_min is None or r_max is None else (values.J_r - r_min) / (r_max - r_min)
     )
     return TabularEvaluation(pi, values, values.J_r, np.asarray(values.J_c), norm_r, norm_c)
+
+
+def compare_to_optimum(
+    trainer_or_policy: Any,
+    cmdp: TabularCMDP,
+    *,
+    pi_b: Any = None,
+    features: Any = None,
+    agent: int = 0,
+    **kwargs: Any,
+) -> OptimumComparison:
+    """``lexi_tabular.compare_to_optimum`` of a trained categorical policy: its table
+    (``policy_table``) evaluated exactly on ``cmdp``, its violation per cost, and its gap
+    to the exact lexicographic optimum (unrestricted, and ``Support(pi_b)`` when given).
+    ``kwargs`` go to ``lexi_tabular.compare_to_optimum`` (``kappa``, ``order``, ``backend``).
+    """
+    pi = policy_table(trainer_or_policy, cmdp.S, features=features, agent=agent)
+    return _compare_table(pi, cmdp, pi_b=pi_b, **kwargs)
 
 
 @dataclass(frozen=True)

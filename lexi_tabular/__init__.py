@@ -19,6 +19,7 @@ from .algorithms import (
     weighted_loglik_grad,
 )
 from .cmdp import ROW_SUM_TOL, TabularCMDP
+from .compare import OptimumComparison, OptimumReference, compare_to_optimum
 from .data import (
     EmpiricalModel,
     OfflineDataset,
@@ -93,6 +94,9 @@ from .solvers import (
 __all__ = [
     "ROW_SUM_TOL",
     "TabularCMDP",
+    "compare_to_optimum",
+    "OptimumComparison",
+    "OptimumReference",
     "InfeasibleError",
     "InvalidCMDPError",
     "InvalidDatasetError",

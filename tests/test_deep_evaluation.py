@@ -108,3 +108,18 @@ def test_bad_arguments():
         evaluate_gym(POLICY, env, 1, seed=0, agent=2, features=FEATURES)
     with pytest.raises(ValueError, match="not both"):
         evaluate_gym(POLICY, env, 1, seed=0, features=FEATURES, obs_fn=lambda o: o)
+
+
+def test_compare_to_optimum_of_a_network_is_that_of_its_table():
+    from lexi_deep import compare_to_optimum
+    from lexi_tabular import compare_to_optimum as compare_table
+    from lexi_tabular import uniform_policy
+
+    m = CMDP.with_thresholds([2.0, 2.5])
+    pi_b = uniform_policy(m)
+    deep = compare_to_optimum(POLICY, m, pi_b=pi_b, agent=1)
+    table = compare_table(policy_table(POLICY, S, agent=1), m, pi_b=pi_b)
+    assert deep.J_r == table.J_r and np.array_equal(deep.violation, table.violation)
+    assert [r.reward_gap for r in deep.references] == [r.reward_gap for r in table.references]
+    # the two agents' tables differ, and so do their comparisons (the agent reaches it)
+    assert compare_to_optimum(POLICY, m, agent=0).J_r != deep.J_r

@@ -612,3 +612,38 @@ def test_sweep_reuses_the_program_and_equals_fresh_solves():
     # A program of another model is refused.
     with pytest.raises(ValueError, match="another model"):
         solve_cmdp(model(S=20, A=4, K=2, seed=1), program=prog)
+
+
+# ---------------------------------------------------------------------- backend="auto"
+def test_auto_backend_rule_is_logged_and_follows_size_sparsity_and_restriction(monkeypatch, caplog):
+    import logging
+
+    from lexi_tabular.solvers import ColumnPool, OccupancyProgram, base
+    from lexi_tabular.solvers.base import choose_backend
+
+    m_dense = model(S=20, A=4, K=1, seed=3)
+    m_sparse = model(S=20, A=4, K=1, seed=3, sparse=True)
+    pi_b = uniform_policy(m_dense)
+    # the measured rule: sparse P with at least AUTO_DECOMPOSITION_STATES states
+    assert choose_backend("auto", m_sparse) == "lp"  # 20 states: small
+    monkeypatch.setattr(base, "AUTO_DECOMPOSITION_STATES", 20)
+    with caplog.at_level(logging.INFO, logger="lexi_tabular.solvers"):
+        assert choose_backend("auto", m_sparse) == "decomposition"
+    assert "decomposition" in caplog.text and "S = 20" in caplog.text
+    assert choose_backend("auto", m_dense) == "lp"
+    assert choose_backend("auto", m_sparse, KLBall(pi_b, 0.1)) == "lp"
+    assert choose_backend("auto", m_sparse, solver="CLARABEL") == "lp"
+    assert choose_backend("auto", m_sparse, program=OccupancyProgram(m_sparse)) == "lp"
+    assert choose_backend("lp", m_sparse) == "lp"
+    assert choose_backend("auto", m_dense, program=ColumnPool(m_dense)) == "decomposition"
+    with pytest.raises(ValueError, match="backend"):
+        choose_backend("fastest", m_sparse)
+    # the default goes through the rule, and both backends give the same optimum
+    kap = binding_kappa(m_sparse)
+    auto = solve_cmdp(m_sparse, constraints=kap)
+    lp = solve_cmdp(m_sparse, constraints=kap, backend="lp")
+    assert auto.solver == "column generation" and lp.solver == "HIGHS"
+    assert close(auto.J_r, lp.J_r, 1.0, 1e-8)
+    lex = solve_lexicographic(m_sparse, kappa=kap, on_infeasible="relax")
+    assert lex.solution.solver == "column generation"
+    assert close(lex.solution.J_r, lp.J_r, 1.0, 1e-8)

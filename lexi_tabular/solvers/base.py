@@ -8,6 +8,7 @@ on it, and it imports none of them.
 
 from __future__ import annotations
 
+import logging
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -30,6 +31,8 @@ __all__ = [
     "INFEASIBLE_RTOL",
     "BINDING_RTOL",
     "BACKENDS",
+    "AUTO_DECOMPOSITION_STATES",
+    "choose_backend",
     "SolverInaccurateWarning",
     "Support",
     "KLBall",
@@ -72,8 +75,17 @@ BINDING_RTOL = 1e-7
 
 
 #: The backends of ``solve_cmdp`` and ``solve_lexicographic``: the occupancy program
-#: (:mod:`.program`) and column generation (:mod:`.decomposition`).
-BACKENDS = ("lp", "decomposition")
+#: (:mod:`.program`), column generation (:mod:`.decomposition`), or ``"auto"``
+#: (:func:`choose_backend`).
+BACKENDS = ("auto", "lp", "decomposition")
+#: ``backend="auto"`` takes column generation for a model whose ``P`` is held sparse and that
+#: has at least this many states (``benchmarks/backends.py``: on sparse garnets with
+#: A = 4 and 10 the LP is faster at S = 500 and column generation from S = 1000 on, for
+#: K = 1 and for lexicographic K = 3; on dense ``P`` column generation's exact policy
+#: evaluations are dense solves, and the LP stays).
+AUTO_DECOMPOSITION_STATES = 1000
+
+log = logging.getLogger("lexi_tabular.solvers")
 
 
 class SolverInaccurateWarning(RuntimeWarning):
@@ -448,3 +460,36 @@ def check_exact(sol: Solution, label: str, floor: float) -> None:
             SolverInaccurateWarning,
             stacklevel=3,
         )
+
+
+def choose_backend(
+    backend: str,
+    cmdp: TabularCMDP,
+    restrict: Restriction = None,
+    program: Any = None,
+    solver: str | None = None,
+) -> str:
+    """The backend that ``backend`` names: ``"lp"`` or ``"decomposition"`` as given;
+    ``"auto"`` follows a prebuilt ``program`` (its ``backend`` attribute: an
+    ``OccupancyProgram`` or a ``ColumnPool``), takes the LP for a named LP / cone ``solver``
+    or a ``KLBall`` (not linear), and otherwise column generation when ``P`` is sparse with
+    at least ``AUTO_DECOMPOSITION_STATES`` states. The choice is logged (``logging``, logger
+    ``lexi_tabular.solvers``, level INFO)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    if backend != "auto":
+        return backend
+    if program is not None:
+        chosen = program.backend
+        why = f"the given {type(program).__name__}"
+    elif solver is not None:
+        chosen, why = "lp", f"solver={solver!r}"
+    elif isinstance(restrict, KLBall):
+        chosen, why = "lp", "a KLBall restriction (not linear)"
+    elif cmdp.is_sparse and cmdp.S >= AUTO_DECOMPOSITION_STATES:
+        chosen, why = "decomposition", f"sparse P, S = {cmdp.S} >= {AUTO_DECOMPOSITION_STATES}"
+    else:
+        chosen = "lp"
+        why = f"{'sparse' if cmdp.is_sparse else 'dense'} P, S = {cmdp.S}"
+    log.info("backend='auto': %s (%s)", chosen, why)
+    return chosen

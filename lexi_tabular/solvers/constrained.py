@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from ..cmdp import TabularCMDP
-from .base import BACKENDS, Restriction, Solution, parse_constraints
+from .base import Restriction, Solution, choose_backend, parse_constraints
 from .decomposition import solve_cmdp_decomposition
 from .program import OccupancyProgram, solve_lp
 
@@ -20,7 +20,7 @@ def solve_cmdp(
     constraints: Any = None,
     restrict: Restriction = None,
     solver: str | None = None,
-    backend: str = "lp",
+    backend: str = "auto",
     program: OccupancyProgram | None = None,
 ) -> Solution:
     """The optimum of the CMDP occupancy program (package doc; eq_2 with its restriction).
@@ -34,9 +34,10 @@ def solve_cmdp(
         restrict: ``None``, :class:`Support` or :class:`KLBall`.
         solver: ``"HIGHS"`` (LP default) or ``"CLARABEL"``; for KL programs ``"CLARABEL"``
             (default) or ``"SCS"``. The other one is the fallback.
-        backend: ``"lp"`` (the occupancy program, :mod:`.program`) or ``"decomposition"``
-            (column generation over deterministic policies, :mod:`.decomposition`, for
-            large models).
+        backend: ``"auto"`` (:func:`~.base.choose_backend`: column generation for large
+            sparse models, else the LP; logged), ``"lp"`` (the occupancy program,
+            :mod:`.program`) or ``"decomposition"`` (column generation over deterministic
+            policies, :mod:`.decomposition`).
         program: a prebuilt :class:`OccupancyProgram` for ``cmdp`` and ``restrict`` (sweeps;
             its restriction is used), or for ``backend="decomposition"`` a
             :class:`~.decomposition.ColumnPool` whose columns are reused.
@@ -47,12 +48,10 @@ def solve_cmdp(
         SolverError: after the fallback solver also failed.
     """
     cons = parse_constraints(cmdp, constraints)
-    if backend == "decomposition":
+    if choose_backend(backend, cmdp, restrict, program, solver) == "decomposition":
         return solve_cmdp_decomposition(
             cmdp, maximize=maximize, constraints=cons, restrict=restrict, pool=program
         )
-    if backend != "lp":
-        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     prog = program if program is not None else OccupancyProgram(cmdp, restrict, warm_start=False)
     if prog.cmdp is not cmdp:
         raise ValueError("program: built for another model")

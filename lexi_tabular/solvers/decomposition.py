@@ -67,6 +67,9 @@ class ColumnPool:
         max_rounds: pricing rounds per solve before ``SolverError``.
     """
 
+    #: The ``backend`` of ``solve_cmdp`` that uses this pool.
+    backend = "decomposition"
+
     def __init__(
         self,
         cmdp: TabularCMDP,

@@ -40,7 +40,6 @@ import numpy as np
 from ..cmdp import TabularCMDP
 from ..errors import InfeasibleError, SolverError
 from .base import (
-    BACKENDS,
     BINDING_RTOL,
     FACE_RTOL,
     HOLD_RTOL,
@@ -51,6 +50,7 @@ from .base import (
     Solution,
     StageResult,
     check_exact,
+    choose_backend,
     exceeds,
     warn_status,
 )
@@ -283,7 +283,7 @@ def solve_lexicographic(
     on_infeasible: str = "raise",
     *,
     solver: str | None = None,
-    backend: str = "lp",
+    backend: str = "auto",
 ) -> LexicographicResult:
     """Definition 3 (LexiSafe-MC; Definition 1 for K = 1), solved exactly stage by stage.
 
@@ -302,9 +302,10 @@ def solve_lexicographic(
         on_infeasible: ``"raise"`` (``InfeasibleError`` naming the stage and its least
             achievable value) or ``"relax"``.
         solver: the LP / cone solver (``solve_cmdp``), for ``backend="lp"``.
-        backend: ``"lp"`` (the occupancy program, :class:`FaceStages`) or
-            ``"decomposition"`` (column generation, for large models; ``Support``
-            restrictions only; :class:`HeldRowStages`).
+        backend: ``"auto"`` (:func:`~.base.choose_backend`; logged), ``"lp"`` (the
+            occupancy program, :class:`FaceStages`) or ``"decomposition"`` (column
+            generation, for large models; ``Support`` restrictions only;
+            :class:`HeldRowStages`).
     """
     if on_infeasible not in ("raise", "relax"):
         raise ValueError(f"on_infeasible: expected 'raise' or 'relax', got {on_infeasible!r}")
@@ -319,10 +320,8 @@ def solve_lexicographic(
     kap = cmdp.kappa if kappa is None else np.asarray(kappa, dtype=np.float64).reshape(-1)
     if kap.shape != (cmdp.K,) or np.isnan(kap).any():
         raise ValueError(f"kappa: expected {cmdp.K} thresholds (not NaN), got {kap}")
-    if backend == "decomposition":
+    if choose_backend(backend, cmdp, restrict, solver=solver) == "decomposition":
         stages: StageBackend = HeldRowStages(cmdp, restrict)
-    elif backend == "lp":
-        stages = FaceStages(cmdp, restrict, solver)
     else:
-        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+        stages = FaceStages(cmdp, restrict, solver)
     return run_stages(cmdp, stages, order, kap, slack, on_infeasible)

@@ -96,6 +96,9 @@ class OccupancyProgram:
     constraint pattern.
     """
 
+    #: The ``backend`` of ``solve_cmdp`` that solves this program.
+    backend = "lp"
+
     def __init__(self, cmdp: TabularCMDP, restrict: Restriction = None, *, warm_start: bool = True):
         if restrict is not None and not isinstance(restrict, (Support, KLBall)):
             raise TypeError(f"restrict: expected Support, KLBall or None, got {type(restrict)}")
