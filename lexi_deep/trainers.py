@@ -391,7 +391,7 @@ class LexiSafeTrainer(IQLTrainer):
             self.c_tilde = smooth_cost_estimate(self.c_tilde, c_hat, cfg.alpha)  # L10
         else:
             self.c_tilde, self.c_tilde_started = c_hat.clone(), True
-        self.lam = lagrange_update(self.lam, self.c_tilde, self.kappa, cfg.lambda_lr)  # 12
+        self.lam = lagrange_update(self.lam, self.c_tilde, self.kappa, cfg.lambda_lr)  # L12
         if cfg.schedule == "interleaved":
             for j in range(self.K):  # L11-L14
                 info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)

@@ -8,6 +8,7 @@ and the sampling generator's state, and CPU float32 kernels are deterministic.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import time
@@ -17,10 +18,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from .buffer import ReplayBuffer, safe_trajectory_mask
 from .config import LexiSafeConfig
 from .trainers import ALGORITHMS, NonFiniteLossError, build_trainer
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "TrainResult",
@@ -30,6 +34,7 @@ __all__ = [
     "load_checkpoint",
     "InvalidCheckpointError",
     "CHECKPOINT_KEYS",
+    "progress_fields",
 ]
 
 
@@ -112,6 +117,22 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     return ckpt
 
 
+def progress_fields(info: dict[str, float], kappa: Any) -> dict[str, str]:
+    """The labelled numbers of a progress line: each cost's multiplier ``lambda_j``, its
+    smoothed estimate ``C_j`` against ``kappa_j``, the phase, and the first loss."""
+    out: dict[str, str] = {}
+    for j, k in enumerate(kappa):
+        if f"lambda{j}" in info:
+            out[f"lambda{j}"] = f"{info[f'lambda{j}']:.4g}"
+            out[f"C{j}"] = f"{info[f'c_tilde{j}']:.4g}/kappa{j}={k:.4g}"
+    if "phase" in info:
+        out["phase"] = str(int(info["phase"]))
+    losses = [k for k in info if "loss" in k]
+    if losses:
+        out[losses[0]] = f"{info[losses[0]]:.4g}"
+    return out
+
+
 def train(
     config: LexiSafeConfig,
     dataset: Any,
@@ -145,7 +166,9 @@ def train(
             appended as one JSON object per line to ``metrics_path`` if given.
         checkpoint_path, checkpoint_every: write a checkpoint every so many steps and at
             the end; with ``resume=True`` and an existing file, continue from it.
-        progress: a one-line progress display on stderr.
+        progress: progress on stderr: a tqdm bar (with each lambda_j and C_j against
+            kappa_j in its postfix) on a terminal, one plain labelled line per ``log_every``
+            steps otherwise (a log file, CI).
         n_states, n_actions, features, max_action: passed to the buffer / Gaussian policy.
         buffer: a prebuilt buffer (skips building one from ``dataset``).
 
@@ -190,6 +213,11 @@ def train(
     result = TrainResult(trainer, buffer, [], start)
     metrics_file = open(metrics_path, "a") if metrics_path is not None else None  # noqa: SIM115
     t0 = time.perf_counter()
+    tty = progress and sys.stderr.isatty()
+    bar = tqdm(
+        total=steps, initial=start, desc=algorithm, disable=not tty, file=sys.stderr, leave=True
+    )
+    log.info("training %s for %d steps (from step %d)", algorithm, steps, start)
     try:
         for step in range(start, steps):
             batch = buffer.sample(config.batch_size, gen, config.n_agents)
@@ -204,20 +232,26 @@ def train(
                 if metrics_file is not None:
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
-                if progress:
+                fields = progress_fields(info, config.kappa)
+                if tty:
+                    bar.set_postfix(fields, refresh=False)
+                elif progress:
                     rate = (done - start) / max(time.perf_counter() - t0, 1e-9)
-                    bits = " ".join(f"{k}={v:.4g}" for k, v in list(info.items())[:4])
-                    sys.stderr.write(f"\r[{algorithm}] {done}/{steps} {rate:.0f} it/s {bits}")
-                    sys.stderr.flush()
+                    bits = " ".join(f"{k}={v}" for k, v in fields.items())
+                    print(
+                        f"[{algorithm}] step {done}/{steps} ({rate:.0f} it/s) {bits}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
             if checkpoint_path is not None and (
                 (checkpoint_every and done % checkpoint_every == 0) or done == steps
             ):
                 save_checkpoint(checkpoint_path, trainer, gen, done, config, algorithm)
                 last_good = str(checkpoint_path)
             result.steps = done
+            bar.update(1)
     finally:
+        bar.close()
         if metrics_file is not None:
             metrics_file.close()
-        if progress and steps > start:
-            sys.stderr.write("\n")
     return result

@@ -426,3 +426,15 @@ def test_trains_on_a_lexi_tabular_offline_dataset():
     res = train(BASE, ds, 2, progress=False)
     assert res.buffer.obs.shape == (200, S) and res.buffer.n_costs == K
     assert evaluate_tabular(res.trainer, CMDP).J_c.shape == (K,)
+
+
+def test_progress_off_a_terminal_is_plain_labelled_lines(capfd):
+    cfg = dataclasses.replace(BASE, kappa=(0.25, 3.0))
+    train(cfg, DATA, 4, progress=True, log_every=2)
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("[lexisafe]")]
+    assert len(lines) == 2 and "\r" not in err
+    assert lines[-1].startswith("[lexisafe] step 4/4")
+    assert "lambda0=" in lines[-1] and "/kappa0=0.25" in lines[-1] and "kappa1=3" in lines[-1]
+    train(cfg, DATA, 2, progress=False, log_every=1)
+    assert "[lexisafe]" not in capfd.readouterr().err
