@@ -1,9 +1,10 @@
 """TabularCMDP: the validated, immutable finite CMDP every other module trusts.
 
-Conventions are those of DESIGN.md: ``P`` is dense ``(S, A, S)`` or a ``scipy.sparse`` CSR
-matrix of shape ``(S*A, S)`` whose row ``s*A + a`` is ``P(. | s, a)``; ``r`` is ``(S, A)``;
-``c`` is ``(K, S, A)`` with cost 0 the most important; returns are unnormalised discounted
-sums, ``J = <d, nu> / (1 - gamma)``.
+Conventions shared by every module: ``P`` is dense ``(S, A, S)`` or a ``scipy.sparse`` CSR
+matrix of shape ``(S*A, S)`` whose row ``s*A + a`` is ``P(. | s, a)`` (large models hold it
+sparse: above ``SPARSE_ABOVE`` states, builders default to CSR); ``r`` is ``(S, A)``; ``c`` is
+``(K, S, A)`` with cost 0 the most important; returns are unnormalised discounted sums,
+``J = <d, nu> / (1 - gamma)``.
 """
 
 from __future__ import annotations
@@ -18,10 +19,13 @@ import scipy.sparse as sp
 
 from .errors import InvalidCMDPError
 
-__all__ = ["TabularCMDP", "ROW_SUM_TOL"]
+__all__ = ["TabularCMDP", "ROW_SUM_TOL", "SPARSE_ABOVE"]
 
 #: Tolerance on ``|sum_s2 P(s2|s,a) - 1|`` and ``|sum d0 - 1|`` accepted by validation.
 ROW_SUM_TOL = 1e-8
+#: Above this many states, code that builds a ``P`` (``garnet``, ``from_gymnasium``,
+#: ``EmpiricalModel.P_hat``) makes it sparse unless told otherwise.
+SPARSE_ABOVE = 2000
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:

@@ -1,8 +1,8 @@
-"""A ``TabularCMDP`` as a ``gymnasium.Env`` (DESIGN.md, "The layout": envs.py).
+"""A ``TabularCMDP`` as a ``gymnasium.Env``.
 
 ``step`` follows the safety-gymnasium / DSRL convention: the reward is the model's
 ``r(s, a)`` and ``info["cost"]`` is one scalar cost, here cost 0, the most important one
-(DESIGN.md: costs are indexed by priority), or ``0.0`` when ``K = 0``; ``info["costs"]``
+(costs are indexed by priority), or ``0.0`` when ``K = 0``; ``info["costs"]``
 holds all ``K`` costs ``c[:, s, a]``. Signals are the model's expected per-pair values, so
 discounted Monte Carlo returns estimate ``evaluate(cmdp, pi).J_r`` and ``J_c`` without bias.
 

@@ -1,4 +1,4 @@
-"""Exceptions of lexisafe-check (DESIGN.md, "Errors").
+"""Exceptions of lexisafe-check.
 
 Each subclasses the closest builtin, so ``except ValueError`` still catches bad input.
 No ``assert`` guards user input anywhere in the project.

@@ -1,9 +1,10 @@
 """Exact policy evaluation, Bellman operators, planning and concentrability.
 
-Every routine accepts dense and sparse ``P`` alike and never densifies a sparse one
-(DESIGN.md). Dense models use one LU factorisation per policy; sparse models use GMRES
-(relative residual ``rtol``, default 1e-12) with a sparse LU as the fallback when GMRES
-does not converge (slowly mixing chains such as long corridors).
+Every routine accepts dense and sparse ``P`` alike and never densifies a sparse one (a
+dense ``(S, A, S)`` array at ``S = 10^4, A = 10`` would take 8 GB). Dense models use one LU
+factorisation per policy; sparse models use GMRES (relative residual ``rtol``, default
+1e-12) with a sparse LU as the fallback when GMRES does not converge (slowly mixing chains
+such as long corridors).
 
 Units: ``V``, ``Q`` and ``J`` are unnormalised discounted sums, ``J = d0 @ V =
 <d, nu> / (1 - gamma)``; the occupancy ``d`` is normalised (sums to 1).
@@ -31,6 +32,7 @@ __all__ = [
     "policy_average",
     "evaluate",
     "evaluate_nu",
+    "signal_array",
     "occupancy",
     "q_from_v",
     "bellman_operator",
@@ -54,7 +56,7 @@ KRYLOV_RTOL = 1e-12
 
 @dataclass(frozen=True, eq=False)
 class PolicyValues:
-    """Exact values of one policy (DESIGN.md, "The public surface").
+    """Exact values of one policy: what ``evaluate`` returns.
 
     Attributes:
         policy: the evaluated policy ``(S, A)``.
@@ -111,8 +113,9 @@ def check_policy(cmdp: TabularCMDP, pi: Any, name: str = "pi") -> np.ndarray:
     return pi
 
 
-def _nu(cmdp: TabularCMDP, nu: Any) -> np.ndarray:
-    """The signal ``nu (S, A)``: ``None`` is the reward, an int is that cost, else an array."""
+def signal_array(cmdp: TabularCMDP, nu: Any) -> np.ndarray:
+    """The signal ``nu (S, A)``: ``None`` (or ``"reward"``) is the reward, an int is that
+    cost, else an ``(S, A)`` array."""
     if nu is None or (isinstance(nu, str) and nu == "reward"):
         return cmdp.r
     if isinstance(nu, (int, np.integer)):
@@ -181,7 +184,7 @@ class _Resolvent:
 
 def q_from_v(cmdp: TabularCMDP, nu: Any, V: np.ndarray) -> np.ndarray:
     """``Q = nu + gamma P V`` for ``V (S,)`` -> ``(S, A)``, or ``V (m, S)`` -> ``(m, S, A)``."""
-    nu_arr = nu if isinstance(nu, np.ndarray) and nu.ndim == 3 else _nu(cmdp, nu)
+    nu_arr = nu if isinstance(nu, np.ndarray) and nu.ndim == 3 else signal_array(cmdp, nu)
     V = np.asarray(V, dtype=np.float64)
     S, A = cmdp.S, cmdp.A
     if V.ndim == 1:
@@ -237,7 +240,7 @@ def evaluate(cmdp: TabularCMDP, pi: Any, *, rtol: float = KRYLOV_RTOL) -> Policy
 def evaluate_nu(cmdp: TabularCMDP, pi: Any, nu: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """``(V, Q)`` of ``pi`` for one signal ``nu`` (reward, a cost index, or an ``(S, A)`` array)."""
     pi = check_policy(cmdp, pi)
-    nu_arr = _nu(cmdp, nu)
+    nu_arr = signal_array(cmdp, nu)
     res = _Resolvent(cmdp.gamma, policy_transition(cmdp, pi))
     V = res.solve(policy_average(pi, nu_arr))
     return V, q_from_v(cmdp, nu_arr, V)
@@ -254,7 +257,9 @@ def occupancy(cmdp: TabularCMDP, pi: Any) -> np.ndarray:
 def bellman_operator(cmdp: TabularCMDP, Q: np.ndarray, pi: Any, nu: Any = None) -> np.ndarray:
     """``(T^pi_nu Q)(s, a) = nu(s, a) + gamma E_{s'~P} E_{a'~pi}[Q(s', a')]`` (definition_2)."""
     pi = check_policy(cmdp, pi)
-    return q_from_v(cmdp, _nu(cmdp, nu), policy_average(pi, np.asarray(Q, dtype=np.float64)))
+    return q_from_v(
+        cmdp, signal_array(cmdp, nu), policy_average(pi, np.asarray(Q, dtype=np.float64))
+    )
 
 
 def bellman_optimality_operator(
@@ -273,7 +278,7 @@ def bellman_optimality_operator(
     if mask is not None:
         Q = np.where(mask, Q, -np.inf if maximize else np.inf)
     V = Q.max(axis=1) if maximize else Q.min(axis=1)
-    return q_from_v(cmdp, _nu(cmdp, nu), V)
+    return q_from_v(cmdp, signal_array(cmdp, nu), V)
 
 
 def advantage(Q: np.ndarray, pi: np.ndarray) -> np.ndarray:
@@ -319,7 +324,7 @@ def value_iteration(
     Stops when ``||Q_{k+1} - Q_k||_inf <= tol (1 - gamma) / gamma``, which bounds the error
     of ``Q`` by ``tol``. ``mask`` restricts actions (support-restricted optimum).
     """
-    nu_arr = _nu(cmdp, nu)
+    nu_arr = signal_array(cmdp, nu)
     g = cmdp.gamma
     if max_iter is None:
         span = float(np.ptp(nu_arr)) + 1.0
@@ -357,7 +362,7 @@ def policy_iteration(
     A switch is made only where it improves by more than ``tol`` (relative to the value
     scale), so the loop terminates despite rounding. ``mask`` restricts actions.
     """
-    nu_arr = _nu(cmdp, nu)
+    nu_arr = signal_array(cmdp, nu)
     if pi0 is None:
         pi = greedy_policy(nu_arr, maximize=maximize, mask=mask)
     else:

@@ -1,4 +1,5 @@
-"""Hypothesis strategies for CMDPs, policies and value functions (STYLE.md item 8).
+"""Hypothesis strategies for CMDPs, policies and value functions, in one place and tested
+(``tests/test_strategies.py``).
 
 Every strategy builds valid objects by construction (no ``assume``), takes keyword-only
 bounds, and shrinks towards small, simple instances (few states, deterministic rows).

@@ -71,7 +71,7 @@ def test_drift_check_catches_a_mutated_policy_step(monkeypatch):
     """Flip the sign of the cost penalty in the reward step (the printed lambda_update
     sign): a trajectory that stayed safe with the intended step now drifts or never
     converges."""
-    import lexi_tabular.algorithms as alg_mod
+    import lexi_tabular.algorithms.lexisafe as alg_mod
 
     inst = lexi.trajectory_instances()[1]
     Jc, _, _ = lexi.trajectory(inst, "intended", "dataset_value")

@@ -1,9 +1,12 @@
-"""The shared hypothesis strategies produce valid objects by construction (STYLE.md item 8)."""
+"""The shared hypothesis strategies produce valid objects by construction, and the variety
+(zeros, sparse supports) they promise."""
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
-from hypothesis import given
+from hypothesis import find, given, settings
 from hypothesis import strategies as st
+from hypothesis.errors import NoSuchExample
 
 from lexi_tabular import TabularCMDP, check_policy
 from lexi_tabular.strategies import (
@@ -68,12 +71,47 @@ def test_q_functions_bounded(data):
     assert Q.shape == (3, 2) and np.abs(Q).max() <= 2.0
 
 
-@given(st.integers(1, 4), st.integers(2, 4), st.data())
-def test_policies_can_put_zero_mass(S, A, data):
-    pi = data.draw(policies(S, A))
-    check_policy(
-        TabularCMDP(
-            P=np.full((S, A, S), 1 / S), r=np.zeros((S, A)), c=None, gamma=0.5, d0=np.full(S, 1 / S)
-        ),
-        pi,
+def _uniform_model(S: int, A: int) -> TabularCMDP:
+    return TabularCMDP(
+        P=np.full((S, A, S), 1 / S), r=np.zeros((S, A)), c=None, gamma=0.5, d0=np.full(S, 1 / S)
     )
+
+
+def zero_mass_example(strategy: st.SearchStrategy[np.ndarray]) -> np.ndarray | None:
+    """A policy from ``strategy`` with an exact zero entry, found by a derandomized search
+    of 200 examples, or ``None`` if the search finds none."""
+    try:
+        return find(
+            strategy,
+            lambda pi: bool((pi == 0.0).any()),
+            settings=settings(derandomize=True, database=None, max_examples=200),
+        )
+    except NoSuchExample:
+        return None
+
+
+@given(st.integers(1, 4), st.integers(2, 4), st.data())
+def test_policies_are_valid(S, A, data):
+    pi = data.draw(policies(S, A))
+    check_policy(_uniform_model(S, A), pi)
+
+
+@pytest.mark.parametrize("S, A", [(1, 2), (3, 2), (4, 4)])
+def test_policies_can_put_zero_mass(S, A):
+    pi = zero_mass_example(policies(S, A))
+    assert pi is not None, f"policies({S}, {A}) never put zero mass on an action"
+    check_policy(_uniform_model(S, A), pi)
+    assert (pi == 0.0).any()
+
+
+@pytest.mark.parametrize(
+    "strategy",
+    [
+        policies(3, 2, allow_zeros=False),
+        policies(3, 2, min_prob=0.01),
+        policies(3, 2).map(lambda pi: 0.5 * pi + 0.25),  # mixed with uniform: never zero
+    ],
+    ids=["allow_zeros=False", "min_prob", "mixed_with_uniform"],
+)
+def test_control_zero_mass_search_fails_on_a_strategy_without_zeros(strategy):
+    assert zero_mass_example(strategy) is None

@@ -1,0 +1,294 @@
+"""LexiSafe run exactly on a tabular model: the policy-loss weights of each phase
+(``policy_weights``) and LexiSafe-SC / LexiSafe-MC (``lexisafe_tabular``).
+
+Two transcriptions of the policy losses (see docs/paper_notes.md):
+
+* ``variant="intended"`` (default): the cost phase maximises
+  ``E_D[exp(-beta_c A^c) log pi]`` (favour low-cost actions), the reward phase maximises
+  ``E_D[exp(beta_r A^r - sum_j lam_j A^c_j) log pi]`` (a Lagrangian AWR);
+* ``variant="printed"``: the equations exactly as printed. For gradient steps the printed
+  losses (the unlabelled ``L^c_pi`` after eq_8, ``L^r_pi`` after eq_11, ``L^c_{pi,j}`` after
+  eq_15, ``L^r_pi`` after eq_18) are minimised; for closed-form steps the printed argmax
+  forms (``pi_safe`` before eq_8, ``pi_perf`` labelled ``lambda_update``, ``pi^j_safe``
+  before eq_15, ``pi_perf`` eq_17) are maximised. Where a printed objective has a negative
+  weight its argmax does not exist (the objective is unbounded) and ``ValueError`` says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..cmdp import TabularCMDP
+from ..evaluation import check_policy, evaluate, occupancy
+from .awr import awr_policy, softmax, weighted_loglik_grad
+from .iql import IQLCritic, tabular_iql
+
+__all__ = ["policy_weights", "LexiSafeResult", "lexisafe_tabular"]
+
+_VARIANTS = ("intended", "printed")
+
+
+def policy_weights(
+    phase: str,
+    *,
+    A_r: np.ndarray | None = None,
+    A_c: np.ndarray | None = None,
+    lam: np.ndarray | None = None,
+    j: int = 0,
+    beta_r: float = 1.0,
+    beta_c: Any = 1.0,
+    variant: str = "intended",
+    form: str = "loss",
+    algorithm: str = "MC",
+) -> tuple[float, np.ndarray]:
+    """The weight ``m = sign * exp(log_abs)`` of the objective ``E_D[m log pi]`` to maximise.
+
+    Args:
+        phase: ``"cost"`` (phase ``j``) or ``"reward"``.
+        A_r: reward advantage ``(S, A)``.  A_c: cost advantages ``(K, S, A)``.
+        lam: multipliers ``(K,)``.  beta_r, beta_c: inverse temperatures (``beta_c`` scalar
+            or ``(K,)``, the paper's ``beta^j_c``).
+        variant: ``"intended"`` or ``"printed"``.
+        form: printed variant only: ``"loss"`` (the loss minimised by a gradient step) or
+            ``"argmax"`` (the printed closed-form target).
+        algorithm: printed argmax of the reward phase only: ``"SC"`` (label
+            ``lambda_update``) or ``"MC"`` (eq_17).
+
+    Returns ``(sign, log_abs)``:
+
+    ============  =========  =========================================================
+    variant       phase      objective maximised (m)
+    ============  =========  =========================================================
+    intended      cost j     ``exp(-beta_c A^c_j)``
+    intended      reward     ``exp(beta_r A^r - sum_j lam_j A^c_j)``
+    printed loss  cost j     ``exp(-beta_c A^c_j)`` (minimise ``E[-exp(-beta_c A^c) log pi]``)
+    printed loss  reward     ``-exp(beta_r A^r - sum_j lam_j A^c_j)`` (minimise
+                             ``E[exp(beta_r (A^r - lam/beta_r A^c)) log pi]``)
+    printed argm  cost j     ``exp(+beta_c A^c_j)`` (``pi_safe``, ``pi^j_safe``)
+    printed argm  reward SC  ``-exp(beta_r A^r + lam A^c)`` (label ``lambda_update``)
+    printed argm  reward MC  ``exp(beta_r A^r - sum_j lam_j A^c_j)`` (eq_17)
+    ============  =========  =========================================================
+    """
+    if variant not in _VARIANTS:
+        raise ValueError(f"variant = {variant!r}: expected one of {_VARIANTS}")
+    if form not in ("loss", "argmax"):
+        raise ValueError(f"form = {form!r}: expected 'loss' or 'argmax'")
+    if phase == "cost":
+        if A_c is None:
+            raise ValueError("A_c: needed for the cost phase")
+        b = float(np.broadcast_to(np.asarray(beta_c, dtype=np.float64), (A_c.shape[0],))[j])
+        if variant == "printed" and form == "argmax":
+            return 1.0, b * A_c[j]
+        return 1.0, -b * A_c[j]
+    if phase != "reward":
+        raise ValueError(f"phase = {phase!r}: expected 'cost' or 'reward'")
+    if A_r is None:
+        raise ValueError("A_r: needed for the reward phase")
+    K = 0 if A_c is None else A_c.shape[0]
+    lam = np.zeros(K) if lam is None else np.asarray(lam, dtype=np.float64).reshape(K)
+    pen = np.einsum("k,ksa->sa", lam, A_c) if K else 0.0
+    if variant == "intended":
+        return 1.0, beta_r * A_r - pen
+    if form == "loss":
+        return -1.0, beta_r * A_r - pen
+    if algorithm == "SC":
+        return -1.0, beta_r * A_r + pen
+    return 1.0, beta_r * A_r - pen
+
+
+@dataclass(frozen=True, eq=False)
+class LexiSafeResult:
+    """What ``lexisafe_tabular`` returns.
+
+    Attributes:
+        policy: the final policy ``(S, A)``.  theta: its logits.  lam: final multipliers (K,).
+        history: per iteration ``t`` (after its updates): ``"J_r"`` (T,), ``"J_c"`` (T, K),
+            ``"lam"`` (T, K), ``"C_hat"`` (T, K), ``"C_tilde"`` (T, K), all exact on the
+            evaluation model (``true_model``, else ``model``).
+        critic_r, critics_c: the IQL critics used.  config: the settings.
+    """
+
+    policy: np.ndarray
+    theta: np.ndarray
+    lam: np.ndarray
+    history: dict[str, np.ndarray]
+    critic_r: IQLCritic
+    critics_c: list[IQLCritic]
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+def lexisafe_tabular(
+    model: TabularCMDP,
+    pi_b: np.ndarray,
+    kappa: Any = None,
+    *,
+    true_model: TabularCMDP | None = None,
+    d_sa: np.ndarray | None = None,
+    variant: str = "intended",
+    policy_step: str = "closed_form",
+    algorithm: str | None = None,
+    n_iter: int = 100,
+    xi: float = 0.7,
+    xi_c: float | None = None,
+    beta_r: float = 1.0,
+    beta_c: Any = 1.0,
+    lr_c: float = 1.0,
+    lr_r: float = 1.0,
+    nu_lam: float = 1e-4,
+    lam0: Any = 0.0,
+    alpha: float = 1.0,
+    cost_estimate: str = "dataset_value",
+    theta0: Any = "uniform",
+) -> LexiSafeResult:
+    """LexiSafe-SC (``alg:algorithm``) or LexiSafe-MC
+    (``alg:lexisafe_multi_single_theta_clean``) with exact tabular steps.
+
+    Each iteration follows the paper's order. The critic updates (``alg:algorithm L3-L8``,
+    ``alg:lexisafe_multi_single_theta_clean L4-L7``) are at their fixed points from the start
+    (IQL critics depend on the data only, via ``model`` and ``pi_b``, not on the policy).
+    Then:
+
+    * SC: cost step (``alg:algorithm L9-L11``),
+      ``lam <- max(0, lam + nu_lam (C_hat - kappa))`` (``alg:algorithm L13``), reward step
+      (``alg:algorithm L14-L15``);
+    * MC: ``C_hat_j`` (``alg:lexisafe_multi_single_theta_clean L9``),
+      ``C_tilde_j = (1 - alpha) J_tilde_j + alpha C_hat_j``
+      (``alg:lexisafe_multi_single_theta_clean L10``; ``J_tilde_j`` is the previous
+      ``C_tilde_j``, started at ``C_hat_j``), then for each cost ``j`` in priority order:
+      ``lam_j`` update with ``C_tilde_j`` (``alg:lexisafe_multi_single_theta_clean L12``),
+      cost step ``j`` (``alg:lexisafe_multi_single_theta_clean L13-L14``); then the reward
+      step (``alg:lexisafe_multi_single_theta_clean L15-L17``).
+
+    A "step" is either ``policy_step="closed_form"`` (the policy becomes the phase's
+    argmax, ``awr_policy``) or ``"gradient"``: ``theta <- theta - lr * grad L`` exactly on
+    tabular logits, with ``L = -E_D[m log pi_theta]`` (``lr_c`` for cost steps, ``lr_r`` for
+    the reward step; the paper's ``nu_c``, ``nu_r``).
+
+    ``cost_estimate`` (the batch quantity ``hat C_j`` of
+    ``alg:lexisafe_multi_single_theta_clean L9``, ``hat C(tau)`` of ``alg:algorithm L13``):
+    ``"dataset_value"`` (the paper's): ``C_hat_j = E_{s~D}[V^c_j(s)]``, the IQL cost value
+    averaged over the states of ``D`` — an estimate of the expectile (not the policy's)
+    cost value under the data's state law, constant over iterations since IQL critics do not
+    depend on the policy; ``"policy_exact"``: ``C_hat_j = J_c_j(pi_theta)`` of the current
+    policy, computed exactly on ``model``.
+
+    Args:
+        model: the model the learner has (the true one, or ``EmpiricalModel.to_cmdp()``).
+        pi_b: behaviour policy for the critics' expectiles and the AWR prior (true or
+            ``EmpiricalModel.pi_b_hat``).
+        kappa: thresholds ``(K,)`` (default ``model.kappa``).
+        true_model: where the reported ``J_r``, ``J_c`` are computed (default ``model``).
+        d_sa: the data law ``(S, A)`` of ``E_{(s,a)~D}`` (default ``d^{pi_b}`` on ``model``;
+            pass ``counts / N`` for a dataset). Only gradient steps use it; closed-form steps
+            extend ``pi_b m`` to states outside ``D`` as well.
+        variant: ``"intended"`` or ``"printed"`` (``policy_weights``).
+        algorithm: ``"SC"`` (needs K = 1) or ``"MC"``; default SC for one cost, else MC.
+        xi, xi_c: expectiles of the reward and cost critics (``xi_c`` defaults to ``xi``:
+            the paper uses 0.7 for both). beta_r, beta_c: inverse temperatures.
+        nu_lam, lam0, alpha: the multiplier step, start, and smoothing constant (``alpha``
+            is not in the paper's table; 1 means no smoothing).
+        theta0: ``"uniform"`` (zero logits), ``"behaviour"`` (``log pi_b``) or an array.
+    """
+    pi_b = check_policy(model, pi_b, "pi_b")
+    K = model.K
+    if K < 1:
+        raise ValueError("model: LexiSafe needs at least one cost")
+    kappa = model.kappa if kappa is None else np.asarray(kappa, dtype=np.float64).reshape(-1)
+    if kappa.shape != (K,):
+        raise ValueError(f"kappa: expected {K} thresholds, got shape {kappa.shape}")
+    if algorithm is None:
+        algorithm = "SC" if K == 1 else "MC"
+    if algorithm not in ("SC", "MC") or (algorithm == "SC" and K != 1):
+        raise ValueError(f"algorithm = {algorithm!r}: 'SC' (K = 1) or 'MC'")
+    if policy_step not in ("closed_form", "gradient"):
+        raise ValueError(f"policy_step = {policy_step!r}: 'closed_form' or 'gradient'")
+    if cost_estimate not in ("dataset_value", "policy_exact"):
+        raise ValueError(f"cost_estimate = {cost_estimate!r}: 'dataset_value' or 'policy_exact'")
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha = {alpha}: must lie in [0, 1]")
+    xi_c = xi if xi_c is None else xi_c
+    eval_model = model if true_model is None else true_model
+    critic_r = tabular_iql(model, pi_b, nu=None, xi=xi)
+    critics_c = [tabular_iql(model, pi_b, nu=j, xi=xi_c) for j in range(K)]
+    A_r = critic_r.A
+    A_c = np.stack([cr.A for cr in critics_c])
+    if d_sa is None:
+        d_sa = occupancy(model, pi_b)
+    d_sa = np.asarray(d_sa, dtype=np.float64)
+    d_s = d_sa.sum(axis=1) / d_sa.sum()
+    V_c_data = np.array([float(d_s @ cr.V) for cr in critics_c])
+    form = "argmax" if policy_step == "closed_form" else "loss"
+    if isinstance(theta0, str):
+        if theta0 == "uniform":
+            theta = np.zeros((model.S, model.A))
+        elif theta0 == "behaviour":
+            with np.errstate(divide="ignore"):
+                theta = np.log(pi_b)
+        else:
+            raise ValueError(f"theta0 = {theta0!r}: 'uniform', 'behaviour' or an array")
+    else:
+        theta = np.array(theta0, dtype=np.float64, copy=True)
+    lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (K,)).copy()
+    wkw = dict(beta_r=beta_r, beta_c=beta_c, variant=variant, form=form, algorithm=algorithm)
+
+    def step(theta: np.ndarray, sign: float, log_abs: np.ndarray, lr: float) -> np.ndarray:
+        if policy_step == "closed_form":
+            with np.errstate(divide="ignore"):
+                return np.log(awr_policy(pi_b, sign, log_abs))
+        return theta + lr * weighted_loglik_grad(theta, d_sa, sign, log_abs)
+
+    def c_hat(theta: np.ndarray) -> np.ndarray:
+        if cost_estimate == "dataset_value":
+            return V_c_data.copy()
+        return evaluate(model, softmax(theta)).J_c.copy()
+
+    hist: dict[str, list] = {k: [] for k in ("J_r", "J_c", "lam", "C_hat", "C_tilde")}
+    J_tilde = None
+    for _t in range(n_iter):
+        C_hat = c_hat(theta)
+        if algorithm == "SC":
+            C_tilde = C_hat
+            theta = step(theta, *policy_weights("cost", A_c=A_c, j=0, **wkw), lr_c)
+            lam = np.maximum(0.0, lam + nu_lam * (C_tilde - kappa))
+        else:
+            C_tilde = C_hat if J_tilde is None else (1 - alpha) * J_tilde + alpha * C_hat
+            J_tilde = C_tilde
+            for j in range(K):
+                lam[j] = max(0.0, lam[j] + nu_lam * (C_tilde[j] - kappa[j]))
+                theta = step(theta, *policy_weights("cost", A_c=A_c, j=j, **wkw), lr_c)
+        theta = step(theta, *policy_weights("reward", A_r=A_r, A_c=A_c, lam=lam, **wkw), lr_r)
+        vals = evaluate(eval_model, softmax(theta))
+        hist["J_r"].append(vals.J_r)
+        hist["J_c"].append(vals.J_c.copy())
+        hist["lam"].append(lam.copy())
+        hist["C_hat"].append(C_hat)
+        hist["C_tilde"].append(np.asarray(C_tilde).copy())
+    history = {k: np.array(v) for k, v in hist.items()}
+    config = dict(
+        variant=variant,
+        policy_step=policy_step,
+        algorithm=algorithm,
+        n_iter=n_iter,
+        xi=xi,
+        xi_c=xi_c,
+        beta_r=beta_r,
+        beta_c=beta_c,
+        lr_c=lr_c,
+        lr_r=lr_r,
+        nu_lam=nu_lam,
+        alpha=alpha,
+        cost_estimate=cost_estimate,
+        kappa=kappa.tolist(),
+    )
+    return LexiSafeResult(
+        policy=softmax(theta),
+        theta=theta,
+        lam=lam,
+        history=history,
+        critic_r=critic_r,
+        critics_c=critics_c,
+        config=config,
+    )
