@@ -2,6 +2,7 @@
 
 from .buffer import Batch, ReplayBuffer, safe_trajectory_mask, trajectory_ids
 from .config import LOSS_VARIANTS, SCHEDULES, LexiSafeConfig, episodic_to_value_threshold
+from .device import DEVICE_TYPES, DeviceUnavailableError, resolve_device
 from .evaluation import (
     RolloutEvaluation,
     TabularEvaluation,
@@ -51,6 +52,9 @@ from .training import (
 
 __all__ = [
     "ALGORITHMS",
+    "DEVICE_TYPES",
+    "DeviceUnavailableError",
+    "resolve_device",
     "LOSS_VARIANTS",
     "SCHEDULES",
     "Batch",

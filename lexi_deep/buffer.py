@@ -77,6 +77,8 @@ class ReplayBuffer:
         use_observations: use ``observations`` even when tabular ``states`` are present.
         n_actions: number of discrete actions; default ``dataset.n_actions`` / ``A``, else
             ``max(actions) + 1``.
+        device: where the tensors live (``LexiSafeConfig.device``); minibatch indices are
+            drawn on the CPU and moved (``lexi_deep.device``).
     """
 
     def __init__(
@@ -89,6 +91,7 @@ class ReplayBuffer:
         discrete: bool | None = None,
         use_observations: bool = False,
         n_actions: int | None = None,
+        device: str | torch.device = "cpu",
     ):
         for key in ("actions", "rewards", "costs", "terminals"):
             if get_field(dataset, key) is None:
@@ -167,6 +170,10 @@ class ReplayBuffer:
         self.n_costs = self.cost.shape[1]
         if len(self) == 0:
             raise InvalidDatasetError("the dataset (after the row mask) has no transitions")
+        self.device = torch.device(device)
+        if self.device.type != "cpu":
+            for name in ("obs", "next_obs", "act", "rew", "cost", "not_done"):
+                setattr(self, name, getattr(self, name).to(self.device))
 
     def __len__(self) -> int:
         return int(self.rew.shape[0])
@@ -174,7 +181,7 @@ class ReplayBuffer:
     def sample(self, batch_size: int, generator: torch.Generator, n_agents: int = 1) -> Batch:
         """Indices uniform with replacement, an independent batch for each of ``n_agents``."""
         idx = torch.randint(0, len(self), (n_agents, batch_size), generator=generator)
-        return self.take(idx)
+        return self.take(idx.to(self.device))
 
     def take(self, idx: torch.Tensor) -> Batch:
         """The batch at row indices ``idx`` ``(G, N)``."""
@@ -189,5 +196,5 @@ class ReplayBuffer:
 
     def all(self, n_agents: int = 1) -> Batch:
         """The whole buffer as one batch, repeated for ``n_agents``."""
-        idx = torch.arange(len(self)).expand(n_agents, -1)
+        idx = torch.arange(len(self), device=self.device).expand(n_agents, -1)
         return self.take(idx)

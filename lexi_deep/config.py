@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from .device import parse_device
+
 __all__ = ["LexiSafeConfig", "LOSS_VARIANTS", "SCHEDULES", "episodic_to_value_threshold"]
 
 #: Loss variants, mirroring ``lexi_tabular.algorithms``: ``"printed"`` is eq_8..eq_18 exactly
@@ -102,6 +104,11 @@ class LexiSafeConfig:
     """Independent agents trained as one batched computation (stacked ensembles)."""
     seed: int = 0
     """Seed of parameter initialisation and minibatch sampling."""
+    device: str = "cpu"
+    """Where the run's tensors live: 'cpu', 'cuda', 'cuda:1', 'mps' (``lexi_deep.device``:
+    initialisation and minibatch indices are drawn on the CPU and moved, so a seed gives the
+    same networks and batches everywhere; a missing device is a ``DeviceUnavailableError``
+    when the trainer is built)."""
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -164,6 +171,8 @@ class LexiSafeConfig:
             f"must be below log_std_max = {self.log_std_max}",
         )
         need(isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0")
+        need(isinstance(self.device, str), "device", "must be a device name such as 'cuda:0'")
+        parse_device(self.device)
 
     @property
     def n_costs(self) -> int:

@@ -29,6 +29,10 @@ def _policy_of(trainer_or_policy: Any) -> torch.nn.Module:
     return getattr(trainer_or_policy, "policy", trainer_or_policy)
 
 
+def _device_of(policy: torch.nn.Module) -> torch.device:
+    return next(policy.parameters()).device
+
+
 @torch.no_grad()
 def policy_table(
     trainer_or_policy: Any, S: int, *, features: Any = None, agent: int = 0
@@ -39,10 +43,11 @@ def policy_table(
     if not getattr(policy, "discrete", False):
         raise ValueError("policy_table: needs a categorical (discrete-action) policy")
     x = torch.eye(S) if features is None else torch.as_tensor(np.asarray(features, np.float32))
+    x = x.to(_device_of(policy))
     G = policy.net.members[0]
     if not 0 <= agent < G:
         raise ValueError(f"agent = {agent}: the policy has {G} agents")
-    probs = policy.probs(x.expand(G, -1, -1))[agent].double().numpy()
+    probs = policy.probs(x.expand(G, -1, -1))[agent].double().cpu().numpy()
     return probs / probs.sum(axis=1, keepdims=True)
 
 
@@ -173,22 +178,25 @@ def evaluate_gym(
         raise ValueError(f"agent = {agent}: the policy has {G} agents")
     table = None if features is None else np.asarray(features, np.float32)
     gen = torch.Generator().manual_seed(seed)
+    device = _device_of(policy)
     R, C = [], []
     for e in range(episodes):
         obs, _ = env.reset(seed=seed + e)
         done, ret, cost, t = False, 0.0, 0.0, 0
         while not done:
             o = table[int(obs)] if table is not None else obs_fn(obs) if obs_fn else obs
-            x = torch.as_tensor(np.asarray(o, np.float32).reshape(1, 1, -1)).expand(G, 1, -1)
+            x = torch.as_tensor(np.asarray(o, np.float32).reshape(1, 1, -1)).to(device)
+            x = x.expand(G, 1, -1)
             if policy.discrete:
-                p = policy.probs(x)[agent, 0]
+                p = policy.probs(x)[agent, 0].cpu()
                 a = (
                     int(p.argmax())
                     if deterministic
                     else int(torch.multinomial(p, 1, generator=gen))
                 )
             else:
-                a = policy.act(x, deterministic=deterministic, generator=gen)[agent, 0].numpy()
+                a = policy.act(x, deterministic=deterministic, generator=gen)[agent, 0]
+                a = a.cpu().numpy()
             obs, r, term, trunc, info = env.step(a)
             ret += float(r)
             cost += float(info.get("cost", 0.0))

@@ -67,9 +67,14 @@ def _broadcast(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
     return tuple(out)
 
 
-def _member_blocks(m: int, n: int, width: int, itemsize: int) -> list[tuple[int, int]]:
+def _member_blocks(
+    m: int, n: int, width: int, itemsize: int, blocked: bool = True
+) -> list[tuple[int, int]]:
     """``[start, stop)`` ranges over ``m`` members, each block's ``n x width`` activations
-    within ``ACTIVATION_BLOCK_BYTES``."""
+    within ``ACTIVATION_BLOCK_BYTES``; one block of all members when not ``blocked`` (off
+    the CPU, where the cache blocking has nothing to fit and one large ``bmm`` is best)."""
+    if not blocked:
+        return [(0, m)]
     per = max(1, ACTIVATION_BLOCK_BYTES // max(1, n * width * itemsize))
     return [(a, min(m, a + per)) for a in range(0, m, per)]
 
@@ -82,7 +87,9 @@ def _blocked_forward(x: torch.Tensor, ws, bs, keep: bool):
     freed as it goes (the no-autograd forward)."""
     m, n = x.shape[0], x.shape[1]
     out = x.new_empty(m, n, ws[-1].shape[-1])
-    blocks = _member_blocks(m, n, max(w.shape[-1] for w in ws), x.element_size())
+    blocks = _member_blocks(
+        m, n, max(w.shape[-1] for w in ws), x.element_size(), x.device.type == "cpu"
+    )
     hs = []
     for a, b in blocks:
         h = x[a:b]
@@ -399,5 +406,6 @@ class GaussianPolicy(nn.Module):
         mean, std = self.mean_std(obs)
         if deterministic:
             return mean
-        noise = torch.randn(mean.shape, generator=generator)
+        # drawn on the generator's device (the CPU for a default torch.Generator), then moved
+        noise = torch.randn(mean.shape, generator=generator).to(mean.device)
         return (mean + std * noise).clamp(-self.max_action, self.max_action)

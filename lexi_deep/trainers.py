@@ -32,6 +32,7 @@ import torch
 
 from .buffer import Batch
 from .config import LexiSafeConfig
+from .device import resolve_device
 from .losses import (
     awr_loss,
     cost_phase_policy_loss,
@@ -77,7 +78,9 @@ class _LeanAdam(torch.optim.Adam):
     ``state_dict`` are ``torch.optim.Adam``'s; parameters are bit-for-bit those of
     ``torch.optim.Adam(fused=True)`` (``tests/test_deep_units.py``). ``zero_grad`` sets the
     gradients to None. Falls back to ``torch.optim.Adam.step`` for a closure or when the
-    fused kernel is missing."""
+    fused kernel is missing. ``torch._fused_adam_`` is private: ``pyproject.toml`` asks for
+    torch >= 2.4 (the first with a fused CPU Adam), the equality test runs on the installed
+    version, and the fallback keeps any version correct."""
 
     def __init__(self, params, lr: float):
         super().__init__(params, lr=lr, fused=True)
@@ -205,7 +208,8 @@ class IQLTrainer:
             _adam(policy.parameters(), config.actor_lr) for _ in range(self.n_policy_phases)
         ]
         M = critics.n_objectives
-        self.xi = torch.tensor([config.xi_reward] + [config.xi_cost] * (M - 1))
+        self.device = next(policy.parameters()).device
+        self.xi = torch.tensor([config.xi_reward] + [config.xi_cost] * (M - 1), device=self.device)
         self.step = 0
 
     n_policy_phases = 1
@@ -305,7 +309,7 @@ class WeightedIQLTrainer(IQLTrainer):
         cost_weights: Sequence[float],
     ):
         super().__init__(config, policy, critics)
-        self.cost_weights = torch.tensor([float(w) for w in cost_weights])
+        self.cost_weights = torch.tensor([float(w) for w in cost_weights], device=self.device)
 
     def signals(self, batch: Batch) -> torch.Tensor:
         """``(G, 1, N)``: ``r - c @ w``."""
@@ -333,9 +337,9 @@ class LexiSafeTrainer(IQLTrainer):
         super().__init__(config, policy, critics)
         self.K = K
         G = config.n_agents
-        self.kappa = torch.tensor(config.kappa)
-        self.lam = torch.full((G, K), float(config.lambda_init))
-        self.c_tilde = torch.zeros(G, K)
+        self.kappa = torch.tensor(config.kappa, device=self.device)
+        self.lam = torch.full((G, K), float(config.lambda_init), device=self.device)
+        self.c_tilde = torch.zeros(G, K, device=self.device)
         self.c_tilde_started = False
         self.phase = 0 if config.schedule == "sequential" else -1
         self.phase_step = 0
@@ -432,8 +436,8 @@ class LexiSafeTrainer(IQLTrainer):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
         super().load_state_dict(state)
-        self.lam = state["lam"].clone()
-        self.c_tilde = state["c_tilde"].clone()
+        self.lam = state["lam"].to(self.device, copy=True)
+        self.c_tilde = state["c_tilde"].to(self.device, copy=True)
         self.c_tilde_started = bool(state["c_tilde_started"])
         self.phase = int(state["phase"])
         self.phase_step = int(state["phase_step"])
@@ -477,12 +481,18 @@ def build_trainer(
     cost_weights: Sequence[float] | None = None,
     max_action: float = 1.0,
 ):
-    """Build the networks (seeded by ``config.seed``) and the trainer of ``algorithm``
-    (one of ``ALGORITHMS``; ``bc_all`` and ``bc_safe`` both give a ``BCTrainer``)."""
+    """Build the networks (seeded by ``config.seed``, drawn on the CPU, then moved to
+    ``config.device``) and the trainer of ``algorithm`` (one of ``ALGORITHMS``; ``bc_all``
+    and ``bc_safe`` both give a ``BCTrainer``).
+
+    Raises:
+        DeviceUnavailableError: ``config.device`` does not exist on this machine.
+    """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm = {algorithm!r}: expected one of {ALGORITHMS}")
+    device = resolve_device(config.device)
     gen = torch.Generator().manual_seed(config.seed)
-    policy = build_policy(config, obs_dim, action_dim, discrete, gen, max_action)
+    policy = build_policy(config, obs_dim, action_dim, discrete, gen, max_action).to(device)
     if algorithm in ("bc_all", "bc_safe"):
         return BCTrainer(config, policy)
     M = 1 + n_costs if algorithm == "lexisafe" else 1
@@ -496,7 +506,7 @@ def build_trainer(
         twin=config.twin_critics,
         n_agents=config.n_agents,
         generator=gen,
-    )
+    ).to(device)
     if algorithm == "lexisafe":
         return LexiSafeTrainer(config, policy, critics)
     if algorithm == "iql":

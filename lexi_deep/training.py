@@ -22,6 +22,7 @@ from tqdm.auto import tqdm
 
 from .buffer import ReplayBuffer, safe_trajectory_mask
 from .config import LexiSafeConfig
+from .device import resolve_device
 from .trainers import ALGORITHMS, NonFiniteLossError, build_trainer
 
 log = logging.getLogger(__name__)
@@ -101,7 +102,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        ckpt = torch.load(path, weights_only=True)
+        ckpt = torch.load(path, weights_only=True, map_location="cpu")
     except FileNotFoundError:
         raise InvalidCheckpointError(f"{path}: no such checkpoint file") from None
     except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ...
@@ -187,7 +188,12 @@ def train(
                 raise ValueError("bc_safe: pass kappa_episode (per-episode cost budgets)")
             mask = safe_trajectory_mask(dataset, kappa_episode)
         buffer = ReplayBuffer(
-            dataset, n_states=n_states, n_actions=n_actions, features=features, mask=mask
+            dataset,
+            n_states=n_states,
+            n_actions=n_actions,
+            features=features,
+            mask=mask,
+            device=resolve_device(config.device),
         )
     trainer = build_trainer(
         config,

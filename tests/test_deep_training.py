@@ -13,6 +13,7 @@ import torch
 from lexi_deep import (
     ALGORITHMS,
     BCTrainer,
+    DeviceUnavailableError,
     GaussianPolicy,
     InvalidCheckpointError,
     LexiSafeConfig,
@@ -120,6 +121,14 @@ def _std(cfg):
     return t.policy.mean_std(torch.zeros(1, 1, S))[1]
 
 
+def _device(cfg):
+    """Where the trainer's parameters went, or the error that says the device is missing."""
+    try:
+        return str(next(_run(cfg, 0).trainer.policy.parameters()).device.type)
+    except DeviceUnavailableError as err:
+        return f"DeviceUnavailableError: {err}"
+
+
 # One probe per field: (altered value, what it must change). The probe reads the object the
 # field configures, so a field that reaches nothing fails here.
 PROBES = {
@@ -166,6 +175,7 @@ PROBES = {
     "log_std_max": (-0.5, _std),
     "n_agents": (2, lambda c: _run(c, 0).trainer.lam.shape),
     "seed": (7, lambda c: _params_after(c, 0)),
+    "device": ("cuda", _device),
 }
 
 

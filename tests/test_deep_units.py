@@ -404,9 +404,9 @@ class _NoReluMask(networks._EnsembleMLPFunction):
         return g
 
 
-def _without_remainder_block(m, n, width, itemsize):
+def _without_remainder_block(m, n, width, itemsize, blocked=True):
     """Negative control: the member blocks with a last, partial block dropped."""
-    blocks = _ORIGINAL_BLOCKS(m, n, width, itemsize)
+    blocks = _ORIGINAL_BLOCKS(m, n, width, itemsize, blocked)
     full = blocks[0][1] - blocks[0][0]
     return [(a, b) for a, b in blocks if b - a == full]
 
