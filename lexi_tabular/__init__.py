@@ -74,6 +74,7 @@ from .generators import (
     render_gridworld,
     state_count_family,
 )
+from .model_files import load_cmdp, save_cmdp
 from .solvers import (
     ColumnPool,
     Duals,
@@ -95,6 +96,8 @@ __all__ = [
     "ROW_SUM_TOL",
     "TabularCMDP",
     "compare_to_optimum",
+    "save_cmdp",
+    "load_cmdp",
     "OptimumComparison",
     "OptimumReference",
     "InfeasibleError",
