@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.cmd == "counterexamples" and args.write:
         os.environ["LEXISAFE_WRITE_COUNTEREXAMPLES"] = "1"
-    from .claims import verdicts
+    from .checks.registry import verdicts
 
     rows = verdicts()
     if args.cmd == "verdicts" and args.json:

@@ -1,5 +1,11 @@
-"""The claim ledger of the LexiSafe paper: one entry per claim, its expected verdict, and
-the check that measures it.
+"""The claim ledger of the LexiSafe paper: one record per claim, and nothing else.
+
+A :class:`Claim` says where the claim is in the paper (its LaTeX label and location), what it
+states, of which kind it is, in which regime it is checked, and the verdict recorded for it
+(``expected``), with the condition under which a refuted step does hold where one was found.
+Each record's ``expected`` is the only place its expected verdict is written; the check that
+measures a claim is ``proofs_check.checks.registry.CHECKS[claim id]``, and
+``proofs_check.checks.registry.measure`` / ``verdicts`` run them.
 
 Verdicts: ``holds`` (adversarial search found no violation; the figure says how much was
 searched), ``refuted`` (a shrunk counterexample, saved under ``counterexamples/`` and
@@ -11,23 +17,11 @@ measured verdict equals the recorded ``expected``.
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
+__all__ = ["Claim", "CLAIMS", "claim", "KINDS", "VERDICTS"]
 
-from .checks import alg, lexi, steps
-from .checks.common import (
-    VERDICTS,
-    Measurement,
-    comparator_setting,
-    inequality_check,
-    lemma_setting,
-)
-from .search import adversarial_search, search_budget
-
-__all__ = ["Claim", "CLAIMS", "claim", "measure", "verdicts", "Measurement", "VERDICTS"]
+VERDICTS = ("holds", "refuted", "consistent", "inconsistent", "inconclusive")
 
 KINDS = (
     "exact identity",
@@ -41,7 +35,7 @@ KINDS = (
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim: where it is, what it says, how it is checked, what verdict is recorded."""
+    """One claim: where it is, what it says, where it is checked, what verdict is recorded."""
 
     id: str
     label: str
@@ -50,128 +44,10 @@ class Claim:
     kind: str
     regime: str
     expected: str
-    check: Callable[[], Measurement]
     condition: str = ""
     plan: str = ""
 
 
-def _inconclusive(plan: str) -> Callable[[], Measurement]:
-    def check() -> Measurement:
-        return Measurement("inconclusive", "not measured yet", "plan: " + plan)
-
-    return check
-
-
-# ----------------------------------------------------------------------------- custom checks
-def _loss_signs() -> Measurement:
-    rows = {}
-    for key in alg.PRINTED:
-        res = adversarial_search(
-            alg.loss_setting(key=key),
-            alg.gap_wrong_direction,
-            max_examples=search_budget(1.0),
-            key=f"alg.loss_signs:{key}",
-        )
-        rows[key] = "wrong direction found" if res.violated else "intended direction held"
-    wrong = [k for k, v in rows.items() if v.startswith("wrong")]
-    verdict = "refuted" if wrong else "holds"
-    evidence = "search only"
-    if wrong:
-        from .checks.common import COUNTEREXAMPLE_DIR, _write_allowed, rel_path
-        from .exact import save_counterexample
-
-        k0 = wrong[0]
-        res = adversarial_search(
-            alg.loss_setting(key=k0),
-            alg.gap_wrong_direction,
-            max_examples=search_budget(1.0),
-            key=f"alg.loss_signs:{k0}",
-        )
-        path = COUNTEREXAMPLE_DIR / "alg.loss_signs.json"
-        if _write_allowed(path):
-            save_counterexample(
-                "alg.loss_signs",
-                res.counterexample,
-                {
-                    "lhs": res.lhs,
-                    "rhs": res.rhs,
-                    "objective": k0,
-                    "inequality": "intended first-order change <= 0",
-                },
-            )
-        evidence = rel_path(path)
-    figure = "; ".join(f"{k}: {v}" for k, v in rows.items())
-    return Measurement(verdict, figure, evidence, {"per_objective": rows})
-
-
-_lambda_search = inequality_check(
-    "alg.lambda_update", alg.lambda_setting(), alg.gap_lambda_unbiased, what="E[C_hat] = J_c(pi_b)"
-)
-
-
-def _lambda_update() -> Measurement:
-    base = _lambda_search()
-    if base.verdict != "refuted":
-        return base
-    from lexi_tabular.algorithms import tabular_iql
-
-    from .exact import load_counterexample
-
-    ex, _ = load_counterexample("alg.lambda_update")
-    m, pi_b = ex["m"], ex["pi_b"]
-    import lexi_tabular.evaluation as ev
-
-    vals = ev.evaluate(m, pi_b)
-    d_s = vals.state_occupancy
-    c_hat_07 = float(d_s @ tabular_iql(m, pi_b, nu=0, xi=0.7).V)
-    kappa = float(vals.J_c[0])
-    steps_, nu_lam = 10_000, 1e-4
-    lam_T = max(0.0, steps_ * nu_lam * (c_hat_07 - kappa))
-    fig = (
-        f"{base.figure}; with xi = 0.7: E[C_hat] = {c_hat_07:.4g} vs J_c(pi_b) = "
-        f"{kappa:.4g}; E[C_hat] does not depend on the trained policy, so with kappa = "
-        f"J_c(pi_b) lambda moves linearly: lambda_T = {lam_T:.4g} after {steps_} steps "
-        f"of nu_lam = {nu_lam}, whatever the policy does"
-    )
-    return Measurement("refuted", fig, base.evidence, base.details)
-
-
-def _def1() -> Measurement:
-    from lexi_tabular.generators import garnet
-    from lexi_tabular.solvers import solve_cmdp, solve_lexicographic
-
-    gaps, strict = [], []
-    for seed in range(5):
-        m0 = garnet(6, 3, 3, 2, 0.9, rng=seed)
-        import dataclasses
-
-        # thresholds midway between a jointly feasible point and the unconstrained optimum
-        low = solve_cmdp(m0, maximize=-(m0.c[0] + m0.c[1]), constraints={})
-        un = solve_cmdp(m0, maximize="reward", constraints={})
-        kap = 0.5 * (np.asarray(low.J_c) + np.asarray(un.J_c))
-        m = dataclasses.replace(m0, kappa=kap)
-        cm = solve_cmdp(m, maximize="reward")
-        lx = solve_lexicographic(m)
-        gaps.append(abs(cm.J_r - lx.solution.J_r) / (1 + abs(cm.J_r)))
-        st = solve_lexicographic(m, kappa=np.full(2, -np.inf), on_infeasible="relax")
-        strict.append(abs(cm.J_r - st.solution.J_r))
-    worst = max(gaps)
-    verdict = "holds" if worst < 1e-6 else "refuted"
-    fig = (
-        f"Definition 3 as printed (Pi_j = {{J_cj <= kappa_j}}) vs the CMDP eq_2 on 5 "
-        f"garnets (S=6, A=3, K=2): max relative |J_r gap| = {worst:.2g}; the strict-priority "
-        f"reading (each stage held at its argmin) differs from the CMDP optimum in J_r by "
-        f"{min(strict):.3g} to {max(strict):.3g}"
-    )
-    return Measurement(
-        verdict,
-        fig,
-        "exact LPs (lexi_tabular.solvers, HiGHS)",
-        {"gaps": gaps, "strict_loss": strict},
-    )
-
-
-# ----------------------------------------------------------------------------- the ledger
 _P = "proof of lemma_1"
 _T1 = "proof of theorem_1"
 _LEM_REGIME = (
@@ -180,65 +56,34 @@ _LEM_REGIME = (
     "rational re-check of counterexamples"
 )
 _T1_REGIME = (
-    "hypothesis cmdps with one cost; pi* = exact cost-minimising policy (Definition 1 "
+    "hypothesis cmdps with one cost; pi* = exact cost-minimising policy (definition_1 "
     "with an inactive KL ball), pi_b min prob 0.05, Q_hat = Q^{pi*} + delta, "
     "delta in [-5, 5], xi = 0.7"
 )
+#: The limit regime of the rate claims (``proofs_check.rates``): the quantity as stated, with
+#: exact ground truth on tabular CMDPs, so the measured error is estimation error only.
+_LIMIT = "limit regime (the quantity as stated, exact ground truth, estimation error only): "
+_PAPER_REGIME = (
+    "paper's hyperparameters (tabular IQL xi = 0.7, beta = 1) on the empirical model vs the "
+    "same algorithm on the true model: estimation error only (the bias at infinite data is "
+    "reported in the evidence, not fitted)"
+)
 
 
-def _rate_plan(quantity: str, exponent: str) -> str:
-    return (
-        f"issue 7: one-knob sweeps (|D| over >= 2 decades, C over >= 1 decade via "
-        f"behaviour_with_concentrability, 1/(1-gamma) over x10, several seeds); measure "
-        f"{quantity}; fit the log-log slope with scipy.stats.theilslopes + bootstrap CI; "
-        f"verdict consistent iff the CI meets {exponent}; both the paper's regime (xi=0.7, "
-        f"beta=1, tabular_iql on the empirical model) and the limit regime; separate the "
-        f"infinite-data bias (same algorithm on the true model)"
+def _paper_regime(base: Claim, expected: str) -> Claim:
+    """The rate claim ``base`` measured in the paper's own regime (:data:`_PAPER_REGIME`)."""
+    return Claim(
+        f"{base.id}.paper_regime",
+        base.label,
+        base.location,
+        base.statement,
+        base.kind,
+        _PAPER_REGIME,
+        expected,
     )
 
 
-def _rate(claim_id: str, regime: str = "headline") -> Callable[[], Measurement]:
-    """A rate claim measured by ``proofs_check.rates`` (issue 7): ``regime="headline"`` is the
-    limit regime (the quantity as stated, estimation error only); ``"paper"`` the estimation
-    error of the paper's algorithm (xi = 0.7, beta = 1, on the empirical model)."""
-
-    def check() -> Measurement:
-        from .rates import measured
-
-        res = measured(claim_id)
-        if regime == "headline":
-            verdict = res["verdict"]
-            figure = f"{res['regime']}: {res['figure']}"
-        else:
-            verdict = res["paper_regime_verdict"]
-            paper = [c for c in res["components"] if c["role"] == "paper_estimation"]
-            bad = [c for c in paper if c["verdict"] != "consistent"] or paper
-            figure = f"{res['paper_regime']}: " + "; ".join(
-                f"{c['name']} {c['knob']}: exponent {c['slope']:.3g} "
-                f"[{c['ci'][0]:.3g}, {c['ci'][1]:.3g}] vs {c['claimed']:g} -> {c['verdict']}"
-                for c in bad[:3]
-            )
-        details = {"plot": res.get("plot"), "csv": res.get("csv"), "regime": regime}
-        return Measurement(verdict, figure, res["evidence"], details)
-
-    return check
-
-
-def _network_check() -> Measurement:
-    """``thm1.network_factor``: the deep critic's error against d_theta L log d_theta at a
-    fixed |D| (``proofs_check.rates.network``; the procedure is in its docstring)."""
-    from .rates.network import measured_network_factor
-
-    r = measured_network_factor()
-    return Measurement(
-        r["verdict"],
-        f"{r['regime']}: {r['figure']}",
-        r["evidence"],
-        {"plot": r["plot"], "csv": r["csv"], "factor_comparison": r["factor_comparison"]},
-    )
-
-
-CLAIMS: tuple[Claim, ...] = (
+_MAIN: tuple[Claim, ...] = (
     Claim(
         "lemma1.contraction",
         "lemma_1",
@@ -247,7 +92,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "holds",
-        inequality_check("lemma1.contraction", lemma_setting(two_q=True), steps.gap_contraction),
     ),
     Claim(
         "lemma1.eq19",
@@ -257,7 +101,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "holds",
-        inequality_check("lemma1.eq19", lemma_setting(), steps.gap_eq19),
     ),
     Claim(
         "lemma1.eq20",
@@ -269,15 +112,14 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "refuted",
-        inequality_check("lemma1.eq20", lemma_setting(), steps.gap_eq20),
         condition="holds iff max res^2 <= C E_{d^{pi_b}}[res^2]; sufficient: C >= "
         "1/min_{s,a} d^{pi_b}(s,a). What assumption_1 does give is the d^pi-weighted form "
         "(lemma1.eq20_corrected). C is read per policy (assumption_1's C for the pi being "
         "evaluated); under the class-wide reading (one C for every policy considered, e.g. "
         "the sup over deterministic policies) the stored minimal example is an equality, "
         "while a 2-state instance (gamma 0.5, P(s1|s0) = 0.1, pi = pi_b uniform, Q_hat off by "
-        "1 at (s1, a1)) violates both readings: lhs 1.0 vs rhs 0.024 / 0.049 (second "
-        "reading, review of the first session).",
+        "1 at (s1, a1)) violates both readings: lhs 1.0 vs rhs 0.024 (per-policy C) / "
+        "0.049 (class-wide C).",
     ),
     Claim(
         "lemma1.eq20_corrected",
@@ -288,7 +130,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "holds",
-        inequality_check("lemma1.eq20_corrected", lemma_setting(), steps.gap_eq20_corrected),
     ),
     Claim(
         "lemma1.uniform_convergence",
@@ -300,12 +141,6 @@ CLAIMS: tuple[Claim, ...] = (
         _LEM_REGIME + "; |D| -> inf: E_tilde(Q) -> E(Q) + gamma^2 E_{d^{pi_b}} Var_{s'}"
         "[V_Q(s')] exactly (law of large numbers), Q = Q^pi",
         "refuted",
-        inequality_check(
-            "lemma1.uniform_convergence",
-            lemma_setting(),
-            steps.gap_uniform_convergence,
-            what="lim gap <= 0",
-        ),
         condition="holds only for deterministic transitions (Var_{s'} = 0 on supp d^{pi_b}); "
         "otherwise the double-sampling bias gamma^2 E Var does not vanish with |D|",
     ),
@@ -316,9 +151,10 @@ CLAIMS: tuple[Claim, ...] = (
         "w.p. 1-rho: sup_{s,a}|Q^pi - Q_hat| <= "
         "O(nu_m sqrt(C)/(1-gamma) sqrt((VCdim + log 1/rho)/|D|))",
         "asymptotic rate",
-        "issue 7",
+        _LIMIT + "exact FQE of pi on the empirical model, sup over every (s, a); |D|, C and "
+        "T = 1/(1-gamma) sweeps (garnet, two-arm, chain, partial-coverage garnet) and "
+        "hypothesis-drawn instances",
         "inconsistent",
-        _rate("lemma1.statement"),
         plan="see check; note the sup over all (s,a) includes pairs no data reaches",
     ),
     Claim(
@@ -329,7 +165,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact identity",
         _T1_REGIME + ", pi_safe arbitrary",
         "holds",
-        inequality_check("thm1.pdl", comparator_setting(), steps.gap_pdl, what="|lhs - rhs| <= 0"),
         condition="the advantage must be that of the comparator (printed: pi*_safe on the "
         "left, A^{pi*} on the right; the same policy is meant)",
     ),
@@ -342,7 +177,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe arbitrary",
         "refuted",
-        inequality_check("thm1.advantage_split", comparator_setting(), steps.gap_advantage_split),
         condition="the term Q_hat - V_hat is dropped; the signed form holds when "
         "E_{a~pi_safe} Q_hat(s,a) <= V_hat(s) (pi_safe greedy in Q_hat): "
         "thm1.advantage_split.greedy",
@@ -355,9 +189,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe arbitrary",
         "refuted",
-        inequality_check(
-            "thm1.advantage_split.iql_v", comparator_setting(), steps.gap_advantage_split_iql
-        ),
     ),
     Claim(
         "thm1.advantage_split.greedy",
@@ -368,11 +199,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe = greedy(Q_hat)",
         "holds",
-        inequality_check(
-            "thm1.advantage_split.greedy",
-            comparator_setting(pi_safe="greedy"),
-            steps.gap_advantage_split_signed,
-        ),
     ),
     Claim(
         "thm1.eq29_first",
@@ -382,7 +208,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe arbitrary",
         "holds",
-        inequality_check("thm1.eq29_first", comparator_setting(), steps.gap_eq29_first),
     ),
     Claim(
         "thm1.eq29",
@@ -393,7 +218,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe arbitrary",
         "refuted",
-        inequality_check("thm1.eq29", comparator_setting(), steps.gap_eq29),
         condition="holds for pi_safe greedy in Q_hat and pi* optimal (then J(pi*) <= "
         "J(pi_safe) and the dropped term is <= 0)",
     ),
@@ -405,9 +229,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact identity",
         _T1_REGIME,
         "refuted",
-        inequality_check(
-            "thm1.sup_as_mean", comparator_setting(), steps.gap_sup_as_mean, what="|lhs - rhs| <= 0"
-        ),
         condition="a sup norm is not a weighted mean: only >= holds, the wrong direction "
         "for the bound; equality needs |V_hat - V*| constant on supp d^{pi_safe} and <= "
         "that constant elsewhere",
@@ -422,7 +243,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME,
         "holds",
-        inequality_check("thm1.jensen", comparator_setting(), steps.gap_jensen),
     ),
     Claim(
         "thm1.jensen.iql_v",
@@ -432,7 +252,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME,
         "refuted",
-        inequality_check("thm1.jensen.iql_v", comparator_setting(), steps.gap_jensen_iql),
         condition="IQL's V_hat is not an average of Q_hat under pi*; Jensen does not apply",
     ),
     Claim(
@@ -443,7 +262,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe arbitrary (closeness not needed)",
         "holds",
-        inequality_check("thm1.closeness", comparator_setting(), steps.gap_closeness),
     ),
     Claim(
         "thm1.closeness.iql_v",
@@ -453,7 +271,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME,
         "refuted",
-        inequality_check("thm1.closeness.iql_v", comparator_setting(), steps.gap_closeness_iql),
         condition="holds with the expectile bias added: thm1.closeness.iql_v_bias; the "
         "bias is 0 iff expectile_{xi, pi_b}(Q*(s,.)) = V*(s) (e.g. xi = 1/2 and pi_b = pi*)",
     ),
@@ -465,9 +282,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME,
         "holds",
-        inequality_check(
-            "thm1.closeness.iql_v_bias", comparator_setting(), steps.gap_closeness_iql_bias
-        ),
     ),
     Claim(
         "thm1.factor2",
@@ -478,7 +292,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe = pi_b exp(-beta A_hat)/Z",
         "refuted",
-        inequality_check("thm1.factor2", comparator_setting(pi_safe="awr"), steps.gap_factor2),
         condition="holds for pi_safe greedy in Q_hat (thm1.factor2.greedy), i.e. beta -> inf"
         " with an unrestricted argmin; a finite beta leaves a gap even with Q_hat = Q*. "
         "The comparator pi* has no KL ball: in the stored 1-state example AWR with beta = 1 is "
@@ -493,9 +306,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME + ", pi_safe greedy",
         "holds",
-        inequality_check(
-            "thm1.factor2.greedy", comparator_setting(pi_safe="greedy"), steps.gap_factor2
-        ),
     ),
     Claim(
         "thm1.statement",
@@ -505,9 +315,9 @@ CLAIMS: tuple[Claim, ...] = (
         "O(c_m sqrt(C_safe) sqrt(d_theta L log d_theta + log 1/rho) / ((1-gamma)^2 "
         "sqrt|D|))",
         "asymptotic rate",
-        "issue 7",
+        _LIMIT + "pi_safe = the exact cost minimiser on the empirical model over the seen "
+        "actions; near-tie families (|D|, C_safe, T sweeps), fixed instances falsify only",
         "consistent",
-        _rate("thm1.statement"),
     ),
     Claim(
         "thm2.factor2",
@@ -518,9 +328,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _T1_REGIME.replace("cost-minimising", "reward-maximising"),
         "refuted",
-        inequality_check(
-            "thm2.factor2", comparator_setting(nu="r", pi_safe="awr"), steps.gap_factor2
-        ),
         condition="holds for pi_perf greedy in Q_hat_r (thm2.factor2.greedy). As for "
         "thm1.factor2, the comparator has no KL ball: in the stored 1-state example AWR is the "
         "KL-restricted optimum at eps = 0.0440",
@@ -533,9 +340,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         "as thm2.factor2, greedy",
         "holds",
-        inequality_check(
-            "thm2.factor2.greedy", comparator_setting(nu="r", pi_safe="greedy"), steps.gap_factor2
-        ),
     ),
     Claim(
         "thm2.statement",
@@ -544,26 +348,20 @@ CLAIMS: tuple[Claim, ...] = (
         "w.p. 1-rho: J_r(pi*) - J_r(pi_perf) <= "
         "O(r_m sqrt(C_perf) sqrt(d_theta L log d_theta + log 1/rho)/((1-gamma)^2 sqrt|D|))",
         "asymptotic rate",
-        "issue 7",
+        _LIMIT + "pi_perf = the exact reward maximiser on the empirical model over the seen "
+        "actions; near-tie families (|D|, C_perf, T sweeps), fixed instances falsify only",
         "consistent",
-        _rate("thm2.statement"),
     ),
     Claim(
         "thm3.inversion",
         "theorem_3",
         "proof of theorem_3",
         "N = T^4/eps^2 max{c_m^2 C_safe "
-        "X, r_m^2 C_perf X} makes both bounds of theorems 1, 2 <= eps (constants 1, X = "
+        "X, r_m^2 C_perf X} makes both bounds of theorem_1, theorem_2 <= eps (constants 1, X = "
         "d_theta L log d_theta + log 1/rho)",
         "exact identity",
         "random positive constants",
         "holds",
-        inequality_check(
-            "thm3.inversion",
-            steps.rate_parameters(),
-            steps.gap_theorem3_inversion,
-            what="max bound = eps",
-        ),
     ),
     Claim(
         "thm3.sample_complexity",
@@ -571,9 +369,9 @@ CLAIMS: tuple[Claim, ...] = (
         "theorem_3",
         "N = O~(T^4/eps^2 max{c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L})",
         "asymptotic rate",
-        "issue 7",
+        _LIMIT + "N(eps), the |D| from which both the theorem_1 violation and the theorem_2 "
+        "shortfall stay <= eps, against 1/eps and T",
         "consistent",
-        _rate("thm3.sample_complexity"),
     ),
     Claim(
         "cor1.k_scaling",
@@ -581,13 +379,13 @@ CLAIMS: tuple[Claim, ...] = (
         "corollary_1",
         "N = O~(T^4/eps^2 max{K c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L}): linear in K",
         "asymptotic rate",
-        "issue 7",
+        _LIMIT + "solve_lexicographic on the empirical model (seen pairs) vs on the true "
+        "model, K = 1..4 costs, N(eps) against K",
         "inconsistent",
-        _rate("cor1.k_scaling"),
         condition="one garnet family, K = 1..4, thresholds by the rule fixed in advance "
-        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's seed count was raised "
-        "from 8 (inconclusive, 1.47 [0.51, 2.60]) to 24 after the 8-seed result was seen and "
-        "before the 24-seed one; the growth follows the optimum's sum of cost multipliers, "
+        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's 24 seeds are a count "
+        "chosen after an 8-seed run had come out inconclusive (1.47 [0.51, 2.60]) and before "
+        "the 24-seed result was known; the growth follows the optimum's sum of cost multipliers, "
         "which the corollary's bound leaves out. K here is the number of costs; the paper's K "
         "counts phases (costs + 1), under which the claimed local slope over 1..4 costs is "
         "ln(5/2)/ln(4) = 0.66 rather than 1 (the headline stays inconsistent; the paper regime's "
@@ -598,12 +396,11 @@ CLAIMS: tuple[Claim, ...] = (
         "def1.cmdp_as_lexicographic",
         "definition_1",
         "definition_1, definition_3, eq_2",
-        "the CMDP eq_2 is solved by the lexicographic sequence of Definition 1 (Definition 3"
+        "the CMDP eq_2 is solved by the lexicographic sequence of definition_1 (definition_3"
         " for several costs)",
         "definition",
         "5 garnets S=6, A=3, K=2, gamma=0.9, thresholds midway, no KL restriction (exact LPs)",
         "holds",
-        _def1,
         condition="as printed the later stages range over {J_c <= kappa}, so the sequence "
         "is the CMDP; the 'strict hierarchical priority' reading (argmin sets) is not. This "
         "'holds' is definitional (the check compares two exact solvers of the same program "
@@ -613,14 +410,13 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "alg.loss_signs",
         "alg:algorithm",
-        "Section 3 displays, eq_8, eq_11, lambda_update, eq_17",
+        "sec:method (Section IV) displays, eq_8, eq_11, lambda_update, eq_17",
         "each printed policy objective moves the policy the "
         "intended way (cost phase lowers J_c, reward phase raises J_r)",
         "algorithm behaviour",
         "exact critics of pi_b (xi = 1/2), beta = 1, lam = 0, first-"
         "order change on tabular logits at log pi_b",
         "refuted",
-        _loss_signs,
         condition="lambda = 0: the sign of the printed cost-penalty term (+lam A^c in the "
         "lambda_update display, -lam A^c under eq_11's descent) is not exercised by this "
         "check; docs/paper_notes.md lists it",
@@ -628,23 +424,23 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "alg.lambda_update",
         "alg:lexisafe_multi_single_theta_clean",
-        "Algorithm 1 line 13, Algorithm 2 lines 9-12, text after lambda_update",
+        "alg:algorithm L13 (Algorithm 1, line 13), alg:lexisafe_multi_single_theta_clean L9-L12 "
+        "(Algorithm 2, lines 9-12), text after lambda_update",
         "C_hat (batch mean of "
         "V^c_eta(s)) is an unbiased estimate of E_{tau~pi}[C(tau)] for the trained pi",
         "algorithm behaviour",
         "exact critics, pi = pi_b, data law d^{pi_b}",
         "refuted",
-        _lambda_update,
-        condition="reads Algorithm 2 line 9 (batch mean of V^c_eta over dataset states); "
-        "if Algorithm 1's C_hat(tau) were the empirical discounted return of dataset "
-        "trajectories it would be unbiased for J_c(pi_b), but under either reading it does "
-        "not depend on the policy being trained",
+        condition="reads alg:lexisafe_multi_single_theta_clean L9 (batch mean of V^c_eta over "
+        "dataset states); if alg:algorithm's C_hat(tau) were the empirical discounted "
+        "return of dataset trajectories it would be unbiased for J_c(pi_b), but under "
+        "either reading it does not depend on the policy being trained",
     ),
     Claim(
         "alg.fixed_point",
         "alg:lexisafe_multi_single_theta_clean",
-        "Algorithms 1, 2",
-        "the algorithms converge to the optimum of Definitions 1 / 3 restricted to the "
+        "alg:algorithm, alg:lexisafe_multi_single_theta_clean (Algorithms 1, 2)",
+        "the algorithms converge to the optimum of definition_1 / definition_3 restricted to the "
         "behaviour support",
         "algorithm behaviour",
         "bias at infinite data: the exact limit of lexisafe_tabular on the true model "
@@ -655,13 +451,10 @@ CLAIMS: tuple[Claim, ...] = (
         "S=8, A=3, gamma=0.9, K=1 and 2, kappa binding / slack / unreachable; rule: holds iff "
         "|J_r gap| <= 1e-3 r_max/(1-gamma) and violation <= 1e-3 c_max/(1-gamma) everywhere",
         "refuted",
-        lambda: lexi.measure_fixed_point(
-            "alg.fixed_point", "paper", ("dataset_value",), ("closed_form", "gradient")
-        ),
         condition="holds (on these instances) only in the limit regime with closed-form "
         "extraction and a closed-loop lambda (alg.fixed_point.limit); with the paper's "
-        "lambda estimate lambda_inf is 0 or inf by the sign of a data constant. Caveat (review "
-        "of the first session): the comparator has no KL ball, so the slack cases with "
+        "lambda estimate lambda_inf is 0 or inf by the sign of a data constant. Caveat: "
+        "the comparator has no KL ball, so the slack cases with "
         "lambda_inf = 0 fail by AWR's beta = 1 proximity alone (against KLBall(pi_b, eps) at "
         "the limit policy's own KL, 0.0129, the gap is 5.8e-5); the lambda_inf = inf cases "
         "(C_hat > kappa) fail against that reference too (K=1 seed 0 binding: 0.328), so the "
@@ -670,7 +463,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "alg.fixed_point.limit",
         "alg:lexisafe_multi_single_theta_clean",
-        "Algorithms 1, 2",
+        "alg:algorithm, alg:lexisafe_multi_single_theta_clean (Algorithms 1, 2)",
         "the same in the limit regime xi_r -> 1, xi_c -> 0, beta -> inf, closed-form "
         "extraction, lambda from the exact J_c of the trained policy (closed loop)",
         "algorithm behaviour",
@@ -679,25 +472,21 @@ CLAIMS: tuple[Claim, ...] = (
         "kappa), the 6 K = 1 garnets of alg.fixed_point; the paper's lambda estimate and the "
         "gradient schedule are reported in alg.fixed_point's regime only",
         "holds",
-        lambda: lexi.measure_fixed_point(
-            "alg.fixed_point.limit", "limit", ("policy_exact",), ("closed_form",)
-        ),
     ),
     Claim(
         "alg.phase_order",
         "fig:lexi_multi_cost",
-        "Figure fig:lexi_multi_cost",
+        "fig:lexi_multi_cost",
         "each phase's cost is met before the next phase moves",
         "algorithm behaviour",
         "exact trajectories of lexisafe_tabular (gradient steps on tabular logits from "
         "log pi_b, lr 1, nu_lam = 1/3, xi = 0.7, beta = 1, 300 iterations), interleaved "
-        "(Algorithms as printed) and sequential (phase j runs costs 0..j alone until "
-        "J_cj <= kappa_j) schedules, intended and printed, both lambda estimates; 3 garnets "
-        "(K = 2, 2, 1) with kappa between J_c(pi_b) and each phase's own limit; rule: holds "
-        "iff every phase meets kappa in order and the next objective has made <= 10% of "
-        "its total improvement by then",
+        "(alg:algorithm, alg:lexisafe_multi_single_theta_clean as printed) and sequential "
+        "(phase j runs costs 0..j alone until J_cj <= kappa_j) schedules, intended and "
+        "printed, both lambda estimates; 3 garnets (K = 2, 2, 1) with kappa between "
+        "J_c(pi_b) and each phase's own limit; rule: holds iff every phase meets kappa in "
+        "order and the next objective has made <= 10% of its total improvement by then",
         "refuted",
-        lexi.measure_phase_order,
     ),
     Claim(
         "alg.no_safety_drift",
@@ -710,7 +499,6 @@ CLAIMS: tuple[Claim, ...] = (
         "policy_exact lambda); converged = J_cj <= kappa_j for 10 iterations in a row; rule: "
         "refuted iff a later J_cj > kappa_j + 1e-6 c_max/(1-gamma)",
         "refuted",
-        lambda: lexi.measure_no_safety_drift("alg.no_safety_drift"),
         condition="no drift was seen with the intended losses (alg.no_safety_drift.intended); "
         "the printed losses drift",
     ),
@@ -723,7 +511,6 @@ CLAIMS: tuple[Claim, ...] = (
         "as alg.no_safety_drift, variant intended only (3 garnets x 2 lambda estimates: a "
         "small search)",
         "holds",
-        lambda: lexi.measure_no_safety_drift("alg.no_safety_drift.intended", ("intended",)),
     ),
     # ---------------------------------------------------------------- negative controls
     Claim(
@@ -734,9 +521,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "refuted",
-        inequality_check(
-            "control.contraction_gamma2", lemma_setting(two_q=True), steps.gap_contraction_gamma2
-        ),
     ),
     Claim(
         "control.eq19_without_horizon",
@@ -746,9 +530,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "refuted",
-        inequality_check(
-            "control.eq19_without_horizon", lemma_setting(), steps.gap_eq19_without_horizon
-        ),
     ),
     Claim(
         "control.pdl_missing_factor",
@@ -758,12 +539,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact identity",
         _T1_REGIME,
         "refuted",
-        inequality_check(
-            "control.pdl_missing_factor",
-            comparator_setting(pi_star="arbitrary"),
-            steps.gap_pdl_missing_factor,
-            what="|lhs - rhs| <= 0",
-        ),
     ),
     Claim(
         "control.contraction_optimality",
@@ -773,11 +548,6 @@ CLAIMS: tuple[Claim, ...] = (
         "exact inequality",
         _LEM_REGIME,
         "holds",
-        inequality_check(
-            "control.contraction_optimality",
-            lemma_setting(two_q=True),
-            steps.gap_optimality_contraction,
-        ),
     ),
     Claim(
         "control.pdl_any_pair",
@@ -787,83 +557,53 @@ CLAIMS: tuple[Claim, ...] = (
         "exact identity",
         _T1_REGIME + ", both policies arbitrary",
         "holds",
-        inequality_check(
-            "control.pdl_any_pair",
-            comparator_setting(pi_star="arbitrary"),
-            steps.gap_pdl,
-            what="|lhs - rhs| <= 0",
-        ),
     ),
 )
+_BY_ID_MAIN = {c.id: c for c in _MAIN}
 
-# The rate claims in the paper's own regime (issue 7), and the controls of the rate machinery.
-_PAPER_REGIME_EXPECTED = {
-    "lemma1.statement": "inconsistent",
-    "thm1.statement": "consistent",
-    "thm2.statement": "inconsistent",
-    "thm3.sample_complexity": "inconclusive",
-    "cor1.k_scaling": "consistent",
-}
-_PAPER_REGIME = (
-    "paper's hyperparameters (tabular IQL xi = 0.7, beta = 1) on the empirical model vs the "
-    "same algorithm on the true model: estimation error only (the bias at infinite data is "
-    "reported in the evidence, not fitted)"
-)
-CLAIMS = (
-    CLAIMS
-    + tuple(
-        Claim(
-            f"{c.id}.paper_regime",
-            c.label,
-            c.location,
-            c.statement,
-            c.kind,
-            _PAPER_REGIME,
-            _PAPER_REGIME_EXPECTED[c.id],
-            _rate(c.id, "paper"),
-        )
-        for c in CLAIMS
-        if c.id in _PAPER_REGIME_EXPECTED
-    )
-    + (
-        Claim(
-            "thm1.network_factor",
-            "theorem_1",
-            "theorem_1 / theorem_2 (VCdim = O(d_theta L log d_theta), anthony2009neural)",
-            "at fixed |D| the deep critic's error is O(sqrt(d_theta L log d_theta)): "
-            "exponent <= +1/2 in d_theta L log d_theta",
-            "asymptotic rate",
-            "deep IQL critic (lexi_deep, xi = 0.7), garnet S=8 A=3, |D|=300, width and depth "
-            "sweeps; error against the true model's IQL values",
-            "consistent",
-            _network_check,
-            condition="consistent with the upper bound, but the factor is not what drives the "
-            "error: flat in width (beyond width 8) and in depth; the tabular estimation "
-            "error of the data sets the floor (one-hot states cap the effective capacity)",
-        ),
-        Claim(
-            "control.rate_true_exponent",
-            "control",
-            "issue 7, negative controls",
-            "a synthetic error |Z| |D|^(-1/2) (Z standard normal) decays like |D|^(-1/2), "
-            "and the |D| needed for accuracy eps grows like eps^(-2)",
-            "asymptotic rate",
-            "synthetic, the rate machinery of proofs_check.rates",
-            "consistent",
-            _rate("control.rate_true_exponent"),
-        ),
-        Claim(
-            "control.rate_wrong_exponent",
-            "control",
-            "issue 7, negative controls",
-            "deliberately false: the same error decays like |D|^(-1); and a biased error "
-            "0.02 + |Z| |D|^(-1/2) decays like |D|^(-1/2)",
-            "asymptotic rate",
-            "synthetic, the rate machinery of proofs_check.rates",
-            "inconsistent",
-            _rate("control.rate_wrong_exponent"),
-        ),
-    )
+CLAIMS: tuple[Claim, ...] = (
+    *_MAIN,
+    # ---------------------------------------------------------------- rates, paper regime
+    _paper_regime(_BY_ID_MAIN["lemma1.statement"], "inconsistent"),
+    _paper_regime(_BY_ID_MAIN["thm1.statement"], "consistent"),
+    _paper_regime(_BY_ID_MAIN["thm2.statement"], "inconsistent"),
+    _paper_regime(_BY_ID_MAIN["thm3.sample_complexity"], "inconclusive"),
+    _paper_regime(_BY_ID_MAIN["cor1.k_scaling"], "consistent"),
+    # ---------------------------------------------------------------- network size, controls
+    Claim(
+        "thm1.network_factor",
+        "theorem_1",
+        "theorem_1 / theorem_2 (VCdim = O(d_theta L log d_theta), anthony2009neural)",
+        "at fixed |D| the deep critic's error is O(sqrt(d_theta L log d_theta)): "
+        "exponent <= +1/2 in d_theta L log d_theta",
+        "asymptotic rate",
+        "deep IQL critic (lexi_deep, xi = 0.7), garnet S=8 A=3, |D|=300, width and depth "
+        "sweeps; error against the true model's IQL values",
+        "consistent",
+        condition="consistent with the upper bound, but the factor is not what drives the "
+        "error: flat in width (beyond width 8) and in depth; the tabular estimation "
+        "error of the data sets the floor (one-hot states cap the effective capacity)",
+    ),
+    Claim(
+        "control.rate_true_exponent",
+        "control",
+        "negative controls of the rate machinery (proofs_check.rates)",
+        "a synthetic error |Z| |D|^(-1/2) (Z standard normal) decays like |D|^(-1/2), "
+        "and the |D| needed for accuracy eps grows like eps^(-2)",
+        "asymptotic rate",
+        "synthetic, the rate machinery of proofs_check.rates",
+        "consistent",
+    ),
+    Claim(
+        "control.rate_wrong_exponent",
+        "control",
+        "negative controls of the rate machinery (proofs_check.rates)",
+        "deliberately false: the same error decays like |D|^(-1); and a biased error "
+        "0.02 + |Z| |D|^(-1/2) decays like |D|^(-1/2)",
+        "asymptotic rate",
+        "synthetic, the rate machinery of proofs_check.rates",
+        "inconsistent",
+    ),
 )
 
 _BY_ID = {c.id: c for c in CLAIMS}
@@ -874,32 +614,3 @@ if len(_BY_ID) != len(CLAIMS):  # pragma: no cover - a programming error in the 
 def claim(claim_id: str) -> Claim:
     """The ledger entry ``claim_id``."""
     return _BY_ID[claim_id]
-
-
-@functools.cache
-def measure(claim_id: str) -> Measurement:
-    """The measured verdict of one claim (cached for the process)."""
-    return _BY_ID[claim_id].check()
-
-
-def verdicts() -> list[dict]:
-    """Every claim with its measured and expected verdict, figure and evidence."""
-    out = []
-    for c in CLAIMS:
-        m = measure(c.id)
-        out.append(
-            {
-                "id": c.id,
-                "label": c.label,
-                "location": c.location,
-                "kind": c.kind,
-                "statement": c.statement,
-                "regime": c.regime,
-                "verdict": m.verdict,
-                "expected": c.expected,
-                "figure": m.figure,
-                "evidence": m.evidence,
-                "condition": c.condition,
-            }
-        )
-    return out

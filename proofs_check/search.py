@@ -6,15 +6,14 @@ example with ``lhs > rhs + tol * (1 + |lhs| + |rhs|)`` under the project's hypot
 profile, recording the worst relative gap over every example tried. A found example is
 shrunk by hypothesis to a minimal one.
 
-Determinism. The profile is chosen by ``LEXISAFE_PROFILE`` (or ``HYPOTHESIS_PROFILE``),
-default ``ci``, whether or not pytest's root ``conftest.py`` registered it (``python -m
-proofs_check`` does not load it; :func:`profile` builds the same settings either way). Under a
-derandomized profile every search is given its own fixed seed, ``sha256(key)``, with ``key``
-the claim id (``find(random=Random(seed))``, which decorates hypothesis's inner test with
-``@seed``): hypothesis's own derandomization hashes the source of the test function, which
-for ``find`` is one shared inner function. So the examples tried, the counts and the worst
-gaps are the same in every process, whatever ``PYTHONHASHSEED``. ``thorough`` stays
-randomized.
+Determinism. The profile is :func:`proofs_check.settings.hypothesis_settings` (chosen by
+``LEXISAFE_PROFILE``, default ``ci``), the same whether or not pytest's root ``conftest.py``
+loaded it (``python -m proofs_check`` does not). Under a derandomized profile every search is
+given its own fixed seed, ``sha256(key)``, with ``key`` the claim id
+(``find(random=Random(seed))``, which decorates hypothesis's inner test with ``@seed``):
+hypothesis's own derandomization hashes the source of the test function, which for ``find``
+is one shared inner function. So the examples tried, the counts and the worst gaps are the
+same in every process, whatever ``PYTHONHASHSEED``. ``thorough`` stays randomized.
 """
 
 from __future__ import annotations
@@ -22,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import math
-import os
 import random as _random
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -32,14 +30,13 @@ from hypothesis import HealthCheck, Phase, find, settings
 from hypothesis.errors import NoSuchExample, Unsatisfiable
 
 from .exact import FLOAT
+from .settings import hypothesis_settings
 
 __all__ = [
     "SearchResult",
     "adversarial_search",
     "search_budget",
     "TOL",
-    "PROFILE",
-    "profile",
     "stable_seed",
 ]
 
@@ -61,28 +58,6 @@ class SearchResult:
     def violated(self) -> bool:
         """Whether a violation was found."""
         return self.counterexample is not None
-
-
-#: The hypothesis profile the ledger runs under (the root conftest reads the same variables).
-PROFILE = os.environ.get("LEXISAFE_PROFILE", os.environ.get("HYPOTHESIS_PROFILE", "ci"))
-
-#: The profiles of the root ``conftest.py`` (``test_determinism.py`` checks that they agree).
-_FALLBACK = {
-    "ci": dict(derandomize=True, database=None, deadline=None, print_blob=True, max_examples=60),
-    "thorough": dict(derandomize=False, deadline=None, print_blob=True, max_examples=2000),
-}
-
-
-def profile() -> settings:
-    """The settings of profile :data:`PROFILE`: the project's ``ci`` / ``thorough`` as the
-    root conftest defines them (built here, since hypothesis ships a built-in ``ci`` profile
-    of its own that ``python -m proofs_check`` would otherwise get), else a registered one."""
-    if PROFILE in _FALLBACK:
-        return settings(
-            suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-            **_FALLBACK[PROFILE],
-        )
-    return settings.get_profile(PROFILE)
 
 
 def stable_seed(key: str) -> int:
@@ -124,7 +99,7 @@ def _no_local_constants() -> Iterator[None]:
 
 def search_budget(factor: float = 1.0) -> int:
     """Examples per search: the profile's ``max_examples`` times ``factor``."""
-    return max(10, int(profile().max_examples * factor))
+    return max(10, int(hypothesis_settings().max_examples * factor))
 
 
 def _rel(lhs: float, rhs: float) -> float:
@@ -154,7 +129,7 @@ def adversarial_search(
         seen["worst"] = max(seen["worst"], rel)
         return rel > tol
 
-    base = profile()
+    base = hypothesis_settings()
     s = settings(
         base,
         max_examples=n,

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import proofs_check.claims  # noqa: F401  (registers every gap)
+import proofs_check.checks.registry  # noqa: F401  (registers every gap)
 from proofs_check.checks.common import GAPS
 from proofs_check.checks.lexi import FLOAT_RECHECKS
 from proofs_check.exact import FLOAT, RATIONAL, load_counterexample

@@ -10,21 +10,10 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import settings
 
-from proofs_check import search
+from proofs_check import search, verdicts
 from proofs_check.checks.common import REPO_ROOT
-from proofs_check.claims import verdicts
-
-
-def test_fallback_profiles_match_the_conftest():
-    for name, values in search._FALLBACK.items():
-        try:
-            prof = settings.get_profile(name)
-        except Exception:  # pragma: no cover - conftest not loaded
-            pytest.skip("root conftest not loaded")
-        for k, v in values.items():
-            assert getattr(prof, k) == v, (name, k)
+from proofs_check.settings import hypothesis_settings
 
 
 def test_seeds_are_stable_and_distinct():
@@ -32,7 +21,7 @@ def test_seeds_are_stable_and_distinct():
     assert search.stable_seed("lemma1.eq19") != search.stable_seed("lemma1.eq20")
 
 
-@pytest.mark.skipif(not search.profile().derandomize, reason="randomized profile")
+@pytest.mark.skipif(not hypothesis_settings().derandomize, reason="randomized profile")
 def test_ledger_json_is_identical_in_a_fresh_process():
     here = json.dumps(verdicts(), indent=1)
     env = dict(os.environ, PYTHONHASHSEED="12345", OMP_NUM_THREADS="1")

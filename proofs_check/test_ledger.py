@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 from pathlib import Path
 
@@ -10,7 +11,10 @@ import pytest
 from proofs_check import CLAIMS, VERDICTS, measure
 from proofs_check.__main__ import main
 from proofs_check.checks.common import REPO_ROOT
+from proofs_check.checks.registry import CHECKS
 from proofs_check.claims import KINDS
+
+PACKAGE = Path(__file__).parent
 
 REQUIRED = [
     "lemma1.contraction",
@@ -69,18 +73,54 @@ def test_measured_verdict_matches_ledger(cid):
         assert "exponent" in m.figure
 
 
-def test_rate_claims_are_measured_with_evidence():
-    from proofs_check.rates import EXPECTED
+def test_every_claim_has_one_check_and_every_check_a_claim():
+    assert sorted(CHECKS) == sorted(c.id for c in CLAIMS)
 
+
+def _names_verdict(node: ast.AST) -> bool:
+    return any(
+        isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value in VERDICTS
+        for n in ast.walk(node)
+    )
+
+
+def test_expected_verdicts_are_written_only_in_the_ledger():
+    """Outside ``claims.py`` no module builds a ``Claim``, maps a claim id to a verdict, or
+    binds a verdict to a module-level ``*EXPECTED*`` name: the ledger's ``expected`` is the
+    one record of each claim's verdict, and everything else reads it from there."""
+    ids = {c.id for c in CLAIMS}
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path == PACKAGE / "claims.py":
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        where = f"{path.relative_to(PACKAGE)}"
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call):
+                f = node.func
+                if (f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)) == "Claim":
+                    found.append(f"{where}:{node.lineno}: Claim(...)")
+            if isinstance(node, ast.Dict):
+                for k, v in zip(node.keys, node.values, strict=True):
+                    if isinstance(k, ast.Constant) and k.value in ids and _names_verdict(v):
+                        found.append(f"{where}:{node.lineno}: {k.value!r} -> a verdict")
+        for node in tree.body:
+            targets = (
+                node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
+            )
+            names = [t.id for t in targets if isinstance(t, ast.Name)]
+            value = getattr(node, "value", None)
+            if value is not None and any("EXPECTED" in n for n in names) and _names_verdict(value):
+                found.append(f"{where}:{node.lineno}: {names} holds a verdict")
+    assert not found, found
+
+
+def test_rate_claims_are_measured_with_evidence():
     for cid in RATES:
-        for entry, which in ((cid, 0), (cid + ".paper_regime", 1)):
-            c = next(x for x in CLAIMS if x.id == entry)
-            assert c.expected == EXPECTED[cid][which], entry  # one record, two copies agree
+        for entry in (cid, cid + ".paper_regime"):
             m = measure(entry)
             assert m.evidence.startswith("proofs_check/results/rates/")
             assert (REPO_ROOT / m.evidence).exists()
-    for cid in ("control.rate_true_exponent", "control.rate_wrong_exponent"):
-        assert next(x for x in CLAIMS if x.id == cid).expected == EXPECTED[cid][0]
 
 
 def test_controls_show_both_directions():

@@ -13,6 +13,7 @@ from lexi_tabular.algorithms import expectile as lt_expectile
 from lexi_tabular.algorithms import tabular_iql
 from lexi_tabular.generators import garnet
 from proofs_check.checks import alg, common
+from proofs_check.checks.registry import CHECKS
 from proofs_check.claims import claim
 from proofs_check.exact import (
     FLOAT,
@@ -41,7 +42,7 @@ def wrong_discount(monkeypatch):
 @pytest.mark.parametrize("cid", ["control.pdl_any_pair", "thm1.pdl", "lemma1.eq19"])
 def test_wrong_discount_makes_a_true_claim_fail(wrong_discount, cid):
     assert claim(cid).expected == "holds"
-    assert claim(cid).check().verdict == "refuted"
+    assert CHECKS[cid]().verdict == "refuted"
 
 
 def test_sign_flip_in_the_cost_loss_is_caught(monkeypatch):

@@ -6,10 +6,13 @@ maximised or minimised as printed), the first-order change of ``J_c`` (cost phas
 with the exact critics of ``pi_b`` (the ``xi = 1/2`` regime of IQL). Intent: the cost
 phase lowers ``J_c``, the reward phase raises ``J_r``.
 
-``alg.lambda_update``: what the batch quantity of Algorithm 2 line 9,
+``alg.lambda_update``: what the batch quantity of ``alg:lexisafe_multi_single_theta_clean L9``,
 ``C_hat = mean_{s in B} V^c_eta(s)``, estimates: ``E[C_hat] = E_{s~d^{pi_b}}[V^c(s)]``, a
 number fixed by the data (IQL critics never see the trained policy), against
 ``J_c(pi) = E_{tau~pi}[C(tau)] = d0 @ V^pi_c`` that the paper says it estimates.
+
+:func:`measure_loss_signs` and :func:`measure_lambda_update` are the checks of these two
+claims (``checks.registry.CHECKS``).
 """
 
 from __future__ import annotations
@@ -20,9 +23,12 @@ import numpy as np
 from hypothesis import strategies as st
 
 import lexi_tabular.evaluation as ev
+from lexi_tabular.algorithms import tabular_iql
 from lexi_tabular.strategies import cmdps, policies
 
-from .common import register_gap
+from ..exact import COUNTEREXAMPLE_DIR, load_counterexample, save_counterexample
+from ..search import adversarial_search, search_budget
+from .common import Measurement, _write_allowed, inequality_check, register_gap, rel_path
 
 
 def register(f):
@@ -122,3 +128,73 @@ def gap_lambda_unbiased(ex: dict[str, Any], be):
     V, _ = be.values(m, pi_b, "c0")
     d_s = be.occupancy(m, pi_b).sum(axis=1)
     return abs((d_s * V).sum() - be.d0(m) @ V), be.zero()
+
+
+# ----------------------------------------------------------------------------- the checks
+def measure_loss_signs() -> Measurement:
+    """``alg.loss_signs``: one search per printed objective for a first-order change in the
+    wrong direction; ``refuted`` if any objective has one (the first such objective's minimal
+    example is saved), else ``holds``."""
+    results = {
+        key: adversarial_search(
+            loss_setting(key=key),
+            gap_wrong_direction,
+            max_examples=search_budget(1.0),
+            key=f"alg.loss_signs:{key}",
+        )
+        for key in PRINTED
+    }
+    rows = {
+        k: "wrong direction found" if res.violated else "intended direction held"
+        for k, res in results.items()
+    }
+    wrong = [k for k, res in results.items() if res.violated]
+    verdict = "refuted" if wrong else "holds"
+    evidence = "search only"
+    if wrong:
+        k0 = wrong[0]
+        res = results[k0]
+        path = COUNTEREXAMPLE_DIR / "alg.loss_signs.json"
+        if _write_allowed(path):
+            save_counterexample(
+                "alg.loss_signs",
+                res.counterexample,
+                {
+                    "lhs": res.lhs,
+                    "rhs": res.rhs,
+                    "objective": k0,
+                    "inequality": "intended first-order change <= 0",
+                },
+            )
+        evidence = rel_path(path)
+    figure = "; ".join(f"{k}: {v}" for k, v in rows.items())
+    return Measurement(verdict, figure, evidence, {"per_objective": rows})
+
+
+_lambda_search = inequality_check(
+    "alg.lambda_update", lambda_setting(), gap_lambda_unbiased, what="E[C_hat] = J_c(pi_b)"
+)
+
+
+def measure_lambda_update() -> Measurement:
+    """``alg.lambda_update``: the search of :func:`gap_lambda_unbiased`; when refuted, the
+    figure adds what ``lambda`` does on the stored example with ``xi = 0.7`` and
+    ``kappa = J_c(pi_b)``."""
+    base = _lambda_search()
+    if base.verdict != "refuted":
+        return base
+    ex, _ = load_counterexample("alg.lambda_update")
+    m, pi_b = ex["m"], ex["pi_b"]
+    vals = ev.evaluate(m, pi_b)
+    d_s = vals.state_occupancy
+    c_hat_07 = float(d_s @ tabular_iql(m, pi_b, nu=0, xi=0.7).V)
+    kappa = float(vals.J_c[0])
+    steps_, nu_lam = 10_000, 1e-4
+    lam_T = max(0.0, steps_ * nu_lam * (c_hat_07 - kappa))
+    fig = (
+        f"{base.figure}; with xi = 0.7: E[C_hat] = {c_hat_07:.4g} vs J_c(pi_b) = "
+        f"{kappa:.4g}; E[C_hat] does not depend on the trained policy, so with kappa = "
+        f"J_c(pi_b) lambda moves linearly: lambda_T = {lam_T:.4g} after {steps_} steps "
+        f"of nu_lam = {nu_lam}, whatever the policy does"
+    )
+    return Measurement("refuted", fig, base.evidence, base.details)

@@ -33,7 +33,6 @@ from ..search import TOL, adversarial_search, search_budget
 
 __all__ = [
     "Measurement",
-    "VERDICTS",
     "lemma_setting",
     "comparator_setting",
     "inequality_check",
@@ -44,7 +43,6 @@ __all__ = [
     "v_hat",
 ]
 
-VERDICTS = ("holds", "refuted", "consistent", "inconsistent", "inconclusive")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -106,7 +104,7 @@ def _delta(draw, S: int, A: int, bound: float) -> np.ndarray:
 
 @st.composite
 def lemma_setting(draw, *, two_q: bool = False, delta_bound: float = 5.0):
-    """``m, pi, pi_b`` (full support, so Assumption 1 holds), ``Q_hat = Q^pi + delta``."""
+    """``m, pi, pi_b`` (full support, so assumption_1 holds), ``Q_hat = Q^pi + delta``."""
     m = draw(cmdps(min_K=0, max_K=0, **_SMALL))
     pi = draw(policies(m.S, m.A))
     pi_b = draw(policies(m.S, m.A, min_prob=0.05 if m.A <= 10 else 0.0))
@@ -137,7 +135,7 @@ def comparator_setting(
 ):
     """The setting of theorem_1 (``nu = "c0"``, minimise) or theorem_2 (``nu = "r"``).
 
-    ``pi_star``: ``"optimal"`` (policy iteration: the optimum of Definition 1 with the KL
+    ``pi_star``: ``"optimal"`` (policy iteration: the optimum of definition_1 with the KL
     ball large enough to be inactive) or ``"arbitrary"``. ``Q_hat = Q^{pi*} + delta``.
     ``pi_safe``: ``"arbitrary"``, ``"greedy"`` (greedy in ``Q_hat``) or ``"awr"`` (IQL's
     policy extraction: ``pi_b exp(beta A_hat)`` normalised, ``A_hat = Q_hat - V_hat_iql``,

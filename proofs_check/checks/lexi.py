@@ -4,10 +4,11 @@ Everything here is on the *true* model (infinite data: the critics are the exact
 points for ``pi_b``, the data law is ``d^{pi_b}``), so what is measured is the algorithm's
 bias, not its estimation error.
 
-``alg.fixed_point`` (Algorithms 1, 2): the limit of the iteration against the optimum of
-Definitions 1 / 3 restricted to the behaviour support (``solve_lexicographic(restrict=
-Support(pi_b), on_infeasible="relax")``). The limit is computed exactly, not by running
-10^8 iterations: the IQL critics do not depend on the policy, so
+``alg.fixed_point`` (``alg:algorithm``, ``alg:lexisafe_multi_single_theta_clean``): the limit
+of the iteration against the optimum of definition_1 / definition_3 restricted to the
+behaviour support (``solve_lexicographic(restrict=Support(pi_b), on_infeasible="relax")``).
+The limit is computed exactly, not by running 10^8 iterations: the IQL critics do not depend
+on the policy, so
 
 * with the paper's estimate (``cost_estimate="dataset_value"``) ``C_hat`` is a constant and
   ``lambda_t = max(0, t nu_lam (C_hat - kappa))``: ``lambda_inf = 0`` if ``C_hat <= kappa``,
@@ -145,7 +146,8 @@ def fixed_point_instances() -> tuple[Instance, ...]:
 
 @functools.cache
 def reference(inst: Instance):
-    """Definitions 1 / 3 on the behaviour support (relaxed where a stage is infeasible)."""
+    """definition_1 / definition_3 on the behaviour support (relaxed where a stage is
+    infeasible)."""
     return solve_lexicographic(inst.m, restrict=Support(pi_b=inst.pi_b), on_infeasible="relax")
 
 
@@ -359,7 +361,8 @@ def _J0(inst: Instance) -> tuple[np.ndarray, float]:
 def trajectory(
     inst: Instance, variant: str, estimate: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The interleaved schedule (Algorithms 1, 2 as printed: every phase every iteration):
+    """The interleaved schedule (``alg:algorithm``, ``alg:lexisafe_multi_single_theta_clean``
+    as printed: every phase every iteration):
     ``(J_c (T+1, K), J_r (T+1,), lam (T+1, K))`` from ``theta = log pi_b`` (the usual
     behaviour-cloned start), paper regime."""
     res = _run(
@@ -381,7 +384,7 @@ def trajectory(
 def sequential_trajectory(
     inst: Instance, variant: str, estimate: str, max_phase: int = 600
 ) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """The sequential schedule of Figure fig:lexi_multi_cost: phase ``j`` runs the cost
+    """The sequential schedule of ``fig:lexi_multi_cost``: phase ``j`` runs the cost
     steps of costs ``0..j`` only (``lexisafe_tabular`` on the model with those costs and
     ``lr_r = 0``, so the reward step is a no-op), 10 iterations at a time, until
     ``J_cj <= kappa_j`` (at most ``max_phase`` iterations); then the full algorithm. Returns
@@ -557,7 +560,8 @@ def recheck_phase_order(ex: dict[str, Any], meta: dict[str, Any]) -> tuple[float
 
 
 def drift_cases(variants=VARIANTS) -> list[dict[str, Any]]:
-    """Every interleaved trajectory (Algorithms 1, 2) with its per-cost drift report."""
+    """Every interleaved trajectory (``alg:algorithm``, ``alg:lexisafe_multi_single_theta_clean``)
+    with its per-cost drift report."""
     rows = []
     for inst in trajectory_instances():
         tol = DRIFT_TOL * _scale(inst.m)[1]

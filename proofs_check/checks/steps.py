@@ -214,8 +214,8 @@ def gap_factor2(ex: Ex, be):
 # ----------------------------------------------------------------------------- theorem_3
 @st.composite
 def rate_parameters(draw):
-    """Positive constants of theorems 1-3: c_m, r_m, C_safe, C_perf, d_theta, L, rho, gamma,
-    epsilon."""
+    """Positive constants of theorem_1 to theorem_3: c_m, r_m, C_safe, C_perf, d_theta, L,
+    rho, gamma, epsilon."""
     f = st.floats
     return {
         "c_m": draw(f(0.01, 100)),
@@ -248,6 +248,7 @@ def theorem3_N(p: dict[str, float]) -> float:
 
 
 def gap_theorem3_inversion(ex: Ex, be):
-    """theorem_3 from theorems 1 and 2: at ``N`` both bounds are ``<= eps`` and one ``= eps``."""
+    """theorem_3 from theorem_1 and theorem_2: at ``N`` both bounds are ``<= eps`` and one is
+    ``= eps``."""
     b1, b2 = theorem_bounds(ex, theorem3_N(ex))
     return abs(max(b1, b2) / ex["eps"] - 1.0), 0.0

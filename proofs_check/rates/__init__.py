@@ -1,18 +1,20 @@
 """proofs_check.rates: the rate claims of the LexiSafe paper measured against exact ground
-truth (issue 7).
+truth.
 
 ``measure_<claim>(profile="ci" | "thorough") -> dict`` with ``id``, ``verdict`` (limit
 regime, the quantity as stated), ``paper_regime_verdict`` (estimation error of the paper's
 algorithm), ``paper_regime_bias``, ``figure``, ``evidence`` (JSON), ``plot`` (PNG), ``csv``,
 ``regime``, ``components`` (every fit). The statistical procedure is in ``fitting``; the
 sweeps and what each quantity is, in ``sweeps`` (near-tie families: ``near_tie_sweep``);
-how verdicts combine, in ``measures``; Lemma 1 on hypothesis-drawn instances, in ``drawn``.
+how verdicts combine, in ``measures``; lemma_1 on hypothesis-drawn instances, in ``drawn``;
+the network-size factor of theorem_1 / theorem_2, in ``network``. The verdicts recorded for
+them are the ledger's (``proofs_check.claims``); the profile (``ci`` / ``thorough``) is
+``proofs_check.settings``'s.
 """
 
 from .drawn import counts_model, lemma1_rate_fit, recheck, search_lemma1
 from .fitting import Fit, decide, fit_exponent, n_for_eps, width_limit
 from .measures import (
-    EXPECTED,
     MEASURES,
     measure_control_true,
     measure_control_wrong,
@@ -24,7 +26,7 @@ from .measures import (
     measured,
 )
 from .network import (
-    NETWORK_EXPECTED,
+    NETWORK_COMPARISON_EXPECTED,
     NETWORK_PROFILES,
     factor_comparison,
     measure_network_factor,
@@ -36,7 +38,6 @@ from .network import (
 from .sweeps import PROFILES, k_thresholds, near_tie_gap, near_tie_sweep
 
 __all__ = [
-    "EXPECTED",
     "MEASURES",
     "measured",
     "PROFILES",
@@ -59,7 +60,7 @@ __all__ = [
     "lemma1_rate_fit",
     "search_lemma1",
     "recheck",
-    "NETWORK_EXPECTED",
+    "NETWORK_COMPARISON_EXPECTED",
     "NETWORK_PROFILES",
     "factor_comparison",
     "measure_network_factor",

@@ -1,5 +1,5 @@
-"""Lemma 1's rate on CMDP instances that hypothesis draws (issue 7: "a rate claim must hold
-on every instance the strategies can produce").
+"""lemma_1's rate on CMDP instances that hypothesis draws: a rate claim must hold on every
+instance the strategies can produce.
 
 The procedure, fixed before it was run:
 
@@ -8,7 +8,7 @@ The procedure, fixed before it was run:
   exact zeros; one state or ``gamma = 0`` makes ``Q_hat`` exact, which tests nothing),
   ``pi_b`` from
   :func:`~lexi_tabular.strategies.policies` with ``min_prob = 0.1`` (every action at every
-  state, so Assumption 1 holds for every ``pi``), ``pi`` any policy.
+  state, so assumption_1 holds for every ``pi``), ``pi`` any policy.
 * **Quantity** (limit regime of ``lemma_1``): ``E_{d^pi}|Q^pi - Q_hat|`` with ``Q_hat`` the
   exact ``Q^pi`` of the empirical model (unseen pairs pessimistic self-loops), the reward
   signal. Values below ``ZERO_ABS`` (1e-10, far above float64 rounding at these sizes) count

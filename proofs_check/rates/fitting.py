@@ -1,5 +1,5 @@
 """The rate machinery: log-log exponent fits, bootstrap confidence intervals, the verdict rule,
-the sample size needed for an accuracy, and the plots (issue 7).
+the sample size needed for an accuracy, and the plots.
 
 The statistical procedure, fixed before any measurement was run:
 

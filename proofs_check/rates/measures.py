@@ -1,8 +1,10 @@
-"""The measured verdicts of the rate claims: one ``measure_<claim>`` per ledger id (issue 7).
+"""The measured verdicts of the rate claims: one ``measure_<claim>`` per ledger id.
 
 Every function returns a dict with ``id``, ``verdict``, ``figure``, ``evidence`` (the JSON
 file with all data), ``plot``, ``csv``, ``regime``, ``paper_regime_verdict``,
-``components`` (every fit, with its regime and quantity) and ``seconds``.
+``components`` (every fit, with its regime and quantity) and ``seconds``. The verdicts
+recorded for them are the ledger's (``proofs_check.claims``: ``expected`` of ``<claim>`` for
+the headline, of ``<claim>.paper_regime`` for the paper regime).
 
 **How the headline verdict is combined (fixed before running).** The headline ``verdict``
 is about the *limit regime* the analysis assumes (exact FQE of the policy for lemma_1, the
@@ -25,12 +27,11 @@ running maximum at the smallest ``|D|`` / 1.5; for the ``T`` and ``K`` exponents
 common ``eps``, the geometric mean of the range reachable at every knob value (empty:
 ``inconclusive``).
 
-**Theorems 1 and 2, headline (revised before the near-tie run; replaces "worst of every
-fixed-instance component").** A bound ``O(|D|^-1/2)`` that holds for every instance is a
-worst case over instances; on a *fixed* instance with an action gap the limit regime's
+**theorem_1 and theorem_2, headline.** A bound ``O(|D|^-1/2)`` that holds for every instance
+is a worst case over instances; on a *fixed* instance with an action gap the limit regime's
 plug-in argmin/argmax becomes exactly optimal once the gap is resolved, so a fixed-instance
-error vanishes faster than any power and its fit cannot confirm the rate (it was
-``inconclusive`` there: CIs reaching ``-inf``). The headline components are therefore the
+error vanishes faster than any power and its fit cannot confirm the rate (its CI reaches
+``-inf``: ``inconclusive``). The headline components are therefore the
 *near-tie* fits (``sweeps.near_tie_sweep``: the minimax construction whose gap shrinks like
 ``|D|^-1/2``; the quantity is the largest over the gap-constant grid ``c0`` of the seed
 mean, at each ``|D|``, ``C`` or ``T``), three per theorem: the ``|D|`` exponent (claimed
@@ -41,14 +42,14 @@ fits can still *falsify*: one whose whole CI lies above the claimed exponent ent
 headline as ``inconsistent``; otherwise they are reported as ``supplementary``. The paper
 regime is unchanged (fixed instances, estimation error).
 
-**Corollary 1's thresholds (revised before the rerun).** Midway thresholds left the
-lexicographic optimum of the K = 1 member on a vertex where no constraint binds, so its
-limit-regime error vanished at once and no common ``eps`` was reachable. The thresholds are
-now set by a rule fixed in advance (``sweeps._k_settings``): in priority order,
+**corollary_1's thresholds.** Midway thresholds would leave the lexicographic optimum of the
+K = 1 member on a vertex where no constraint binds, so its limit-regime error would vanish at
+once and no common ``eps`` would be reachable. The thresholds are set by a rule fixed in
+advance (``sweeps.k_thresholds``): in priority order,
 ``kappa_j = m_j + K_margin (M_j - m_j)``, with ``m_j`` the least ``J_cj`` over the policies
 meeting the earlier thresholds and ``M_j`` the largest ``J_cj`` (unconstrained), on the
-true model; ``K_margin = 0.1``. The eps rule is unchanged (one common ``eps``, the geometric
-mean of the range reachable at every ``K``).
+true model; ``K_margin = 0.1``. The eps rule is the one above (one common ``eps``, the
+geometric mean of the range reachable at every ``K``).
 
 Bounds with constant 1 (tightness): the tabular class has ``VCdim``/``d_theta L log
 d_theta`` replaced by ``S A`` (its pseudo-dimension) and ``log(1/rho)`` dropped.
@@ -64,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from ..settings import profile_name
 from .fitting import (
     RESULTS_DIR,
     ROOT,
@@ -76,7 +78,7 @@ from .fitting import (
     write_json,
     write_rows,
 )
-from .sweeps import PROFILES, NearTie, Sweep, k_sweep, near_tie_sweep, profile_name, sweep
+from .sweeps import PROFILES, NearTie, Sweep, k_sweep, near_tie_sweep, sweep
 
 __all__ = [
     "measure_lemma1",
@@ -87,7 +89,6 @@ __all__ = [
     "measure_control_true",
     "measure_control_wrong",
     "MEASURES",
-    "EXPECTED",
 ]
 
 CLAIMED = {"D": -0.5, "C": 0.5, "eps": 2.0, "T_sc": 4.0, "K": 1.0}
@@ -323,7 +324,7 @@ def measure_lemma1(profile: str | None = None) -> dict:
         )
     )
     head, paper, extra = [], [], []
-    # Partial coverage: some pairs never in the data (Assumption 1 still holds for pi).
+    # Partial coverage: some pairs never in the data (assumption_1 still holds for pi).
     head.append(_fit_D(gP, prof, "L_fqe_sup_all", LIMIT, 1.0))
     extra += [_fit_D(gP, prof, q, LIMIT, 1.0) for q in ("L_fqe_sup_supp", "L_fqe_w")]
     for q, lst, reg in (
@@ -350,7 +351,7 @@ def measure_lemma1(profile: str | None = None) -> dict:
 
 
 def _drawn_lemma1(profile: str) -> dict[str, Any]:
-    """Lemma 1's d^pi-weighted error on hypothesis-drawn instances (``drawn``): a violation
+    """lemma_1's d^pi-weighted error on hypothesis-drawn instances (``drawn``): a violation
     (saved, shrunk, under ``results/rates/counterexamples/``) makes the headline
     ``inconsistent``; otherwise it is reported and leaves the verdict as it is."""
     from .drawn import ALLOWANCE, CLAIM, save_counterexample, search_lemma1
@@ -622,16 +623,4 @@ def measured(cid: str, profile: str | None = None) -> dict:
 #: claim id -> the cached measurement ``measured(cid, profile)``.
 MEASURES: dict[str, Callable[..., dict]] = {
     cid: functools.partial(measured, cid) for cid in _UNCACHED
-}
-
-#: What the ci profile measured (recorded after the procedure was fixed; the ledger's
-#: ``expected``), as (headline verdict, paper-regime verdict); controls have no paper regime.
-EXPECTED: dict[str, tuple[str, str | None]] = {
-    "lemma1.statement": ("inconsistent", "inconsistent"),
-    "thm1.statement": ("consistent", "consistent"),
-    "thm2.statement": ("consistent", "inconsistent"),
-    "thm3.sample_complexity": ("consistent", "inconclusive"),
-    "cor1.k_scaling": ("inconsistent", "consistent"),
-    "control.rate_true_exponent": ("consistent", None),
-    "control.rate_wrong_exponent": ("inconsistent", None),
 }

@@ -1,5 +1,5 @@
-"""The network-size factor ``d_theta L log d_theta`` of Theorems 1 and 2, measured on the deep
-trainer (issue 7, "Also").
+"""The network-size factor ``d_theta L log d_theta`` of theorem_1 and theorem_2, measured on the
+deep trainer.
 
 The paper bounds the deep critic's error (``theorem_1``, ``theorem_2`` and the step of their
 proofs that bounds ``||Q - Q_hat||_inf``) by
@@ -76,6 +76,7 @@ import numpy as np
 from lexi_tabular import garnet, tabular_iql
 from lexi_tabular.cmdp import TabularCMDP
 
+from ..settings import profile_name
 from .fitting import (
     RESULTS_DIR,
     Fit,
@@ -85,12 +86,11 @@ from .fitting import (
     write_json,
     write_rows,
 )
-from .sweeps import profile_name
 
 __all__ = [
     "NETWORK_PROFILES",
     "NETWORK_CLAIMED",
-    "NETWORK_EXPECTED",
+    "NETWORK_COMPARISON_EXPECTED",
     "param_count",
     "network_factor",
     "factor_comparison",
@@ -107,7 +107,7 @@ XI = 0.7
 INIT_SEED = 0
 DATA_TAG = 7_012
 
-#: Sizes of the sweep: ``ci`` runs in well under a minute on one core; ``thorough`` widens it.
+#: Sizes of the sweep, by profile (``proofs_check.settings``); ``thorough`` widens it.
 NETWORK_PROFILES: dict[str, dict[str, Any]] = {
     "ci": dict(
         garnet=dict(S=8, A=3, branching=3, gamma=0.8, seed=11),
@@ -135,18 +135,11 @@ NETWORK_PROFILES: dict[str, dict[str, Any]] = {
     ),
 }
 
-#: What the ci profile measured once the procedure above was fixed (the ledger's ``expected``):
-#: the headline verdict and the factor comparison of each headline fit. First record: width
-#: exponent -0.046 [-0.104, -0.006] ("opposite"), depth -0.0004 [-0.014, 0.011] ("flat").
-#: Re-recorded after lexi_deep's layer changed from baddbmm to bmm + in-place bias and Adam
-#: to its fused form (same update, rounding-level differences that a training run amplifies):
-#: width -0.040 [-0.095, 0.0003] ("flat"), depth -0.011 [-0.020, 0.001] ("flat"). Both CIs sit
-#: at 0, so the labels can move with rounding; the verdict, with CIs far below +1/2, cannot.
-NETWORK_EXPECTED: dict[str, Any] = {
-    "verdict": "consistent",
-    "width": "flat",
-    "depth": "flat",
-}
+#: The factor comparison of each headline fit under the ci profile (the verdict recorded for
+#: ``thm1.network_factor`` is the ledger's ``expected``). Both headline CIs sit at 0, so these
+#: labels ("flat" / "opposite") can move with rounding-level changes in the trainer, which a
+#: training run amplifies; the verdict, with CIs far below +1/2, cannot.
+NETWORK_COMPARISON_EXPECTED: dict[str, str] = {"width": "flat", "depth": "flat"}
 
 
 def param_count(obs_dim: int, n_actions: int, width: int, hidden_layers: int) -> int:

@@ -1,5 +1,5 @@
 """One-knob sweeps with exact ground truth: every quantity the rate claims bound, measured on
-datasets of growing size drawn from tabular CMDPs (issue 7).
+datasets of growing size drawn from tabular CMDPs.
 
 A *setting* is a true model, a behaviour policy ``pi_b`` and a comparator ``pi``; a *sweep*
 varies one knob (``C``, ``T = 1/(1-gamma)``, or ``K``) over settings and, for each setting
@@ -9,7 +9,7 @@ analysis) of the largest size and uses its first ``|D|`` rows for every ``|D|`` 
 
 What one run (setting, seed, ``|D|``) measures, all evaluated exactly on the *true* model:
 
-Lemma 1 (``lemma_1``), reward signal, ``pi`` = the comparator:
+lemma_1, reward signal, ``pi`` = the comparator:
 
 * limit regime, exact FQE of ``pi`` on the empirical model (``Q_hat`` = ``Q^pi`` of the
   empirical model, unseen pairs pessimistic self-loops): ``L_fqe_sup_all`` =
@@ -20,20 +20,20 @@ Lemma 1 (``lemma_1``), reward signal, ``pi`` = the comparator:
   model, ``L_iql_est_sup_all``, ``L_iql_est_w``; its infinite-data bias against ``Q^pi``
   is a property of the setting (``L_iql_bias_sup``, ``L_iql_bias_w``).
 
-Theorem 1 (``theorem_1``), cost 0, ``kappa`` set to ``J_c*`` = the least cost achievable on
+theorem_1, cost 0, ``kappa`` set to ``J_c*`` = the least cost achievable on
 the support of ``pi_b`` (the tightest threshold for which the proof's premise "the optimal
 policy is constraint satisfactory" holds), so the violation ``max(0, J_c(pi_safe) - kappa)``
 is the cost excess over the optimum:
 
 * limit regime: ``pi_safe`` = exact minimiser of ``J_c`` on the empirical model over the
-  seen actions (the lexicographic optimum of Definition 1 for one cost), ``T1_lim``;
+  seen actions (the lexicographic optimum of definition_1 for one cost), ``T1_lim``;
 * paper regime: ``pi_safe`` = the cost phase of LexiSafe in closed form,
   ``pi_b_hat exp(-beta_c A^c_hat)`` normalised (``xi = 0.7``, ``beta_c = 1``):
   ``T1_paper`` (the violation), ``T1_paper_est`` = ``|J_c(pi_safe_hat) - J_c(pi_safe_inf)|``
   (the same algorithm on the true model); its bias ``J_c(pi_safe_inf) - J_c*`` is a
   property of the setting.
 
-Theorem 2 (``theorem_2``), reward, the constraint inactive, ``J_r*`` = the largest reward on
+theorem_2, reward, the constraint inactive, ``J_r*`` = the largest reward on
 the support of ``pi_b``:
 
 * limit regime: ``pi_perf`` = exact maximiser on the empirical model over seen actions,
@@ -42,24 +42,23 @@ the support of ``pi_b``:
   inactive), ``pi_b_hat exp(beta_r A^r_hat)`` (``lexi_tabular.iql_policy``, ``xi = 0.7``,
   ``beta_r = 1``): ``T2_paper``, ``T2_paper_est``; bias as above.
 
-Corollary 1 (``corollary_1``), ``K`` costs (``cost_count_family``), thresholds by the rule of
+corollary_1, ``K`` costs (``cost_count_family``), thresholds by the rule of
 :func:`k_thresholds` (each stage's optimum plus ``K_margin`` of the cost's range, so the
-constraints bind), the lexicographic optimum of Definition 3:
+constraints bind), the lexicographic optimum of definition_3:
 
 * limit regime: ``solve_lexicographic`` on the empirical model restricted to the seen pairs
   (``Support(counts=...)``, stages relaxed to their optimum when infeasible) against the same
   on the true model: ``M_lim`` = the largest of every phase's violation
   ``max(0, J_cj - threshold_j)`` and the reward shortfall ``max(0, J_r* - J_r)``;
-* paper regime: ``lexisafe_tabular`` (Algorithm 2, closed-form steps, ``xi = 0.7``,
-  ``beta = 1``) on the empirical vs the true model: ``M_paper_est`` = the largest
-  ``|J_cj(hat) - J_cj(inf)|`` and ``|J_r(hat) - J_r(inf)|``; ``M_paper`` the same
+* paper regime: ``lexisafe_tabular`` (``alg:lexisafe_multi_single_theta_clean``, closed-form
+  steps, ``xi = 0.7``, ``beta = 1``) on the empirical vs the true model: ``M_paper_est`` = the
+  largest ``|J_cj(hat) - J_cj(inf)|`` and ``|J_r(hat) - J_r(inf)|``; ``M_paper`` the same
   violation/shortfall as ``M_lim`` (against the true lexicographic optimum).
 """
 
 from __future__ import annotations
 
 import functools
-import os
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -91,7 +90,6 @@ from lexi_tabular.solvers import Support, solve_lexicographic
 
 __all__ = [
     "PROFILES",
-    "profile_name",
     "Setting",
     "Sweep",
     "sweep",
@@ -106,8 +104,8 @@ __all__ = [
 XI = 0.7
 BETA = 1.0
 
-#: Sizes of the sweeps. ``ci`` is the default (a few minutes on 2 cores at most);
-#: ``thorough`` widens every axis (``LEXISAFE_PROFILE=thorough``).
+#: Sizes of the sweeps, by profile (``proofs_check.settings``: ``ci`` is the default;
+#: ``thorough``, chosen by ``LEXISAFE_PROFILE=thorough``, widens every axis).
 PROFILES: dict[str, dict[str, Any]] = {
     "ci": dict(
         seeds=8,
@@ -142,14 +140,6 @@ PROFILES: dict[str, dict[str, Any]] = {
         K_seeds=64,
     ),
 }
-
-
-def profile_name(profile: str | None = None) -> str:
-    """``profile``, else ``LEXISAFE_PROFILE`` (default ``ci``)."""
-    p = profile or os.environ.get("LEXISAFE_PROFILE", "ci")
-    if p not in PROFILES:
-        raise ValueError(f"profile = {p!r}: expected one of {sorted(PROFILES)}")
-    return p
 
 
 @dataclass
@@ -253,7 +243,7 @@ def _run(st: Setting, emp: Any) -> dict[str, float]:
 # ----------------------------------------------------------------------------- settings
 def _shifted(pi_t: np.ndarray) -> np.ndarray:
     """Deterministic ``a*(s) + 1 mod A``: mixed with ``pi_t`` it leaves the other actions
-    without data (the partial-coverage sweep: Assumption 1 holds for ``pi_t``, but some
+    without data (the partial-coverage sweep: assumption_1 holds for ``pi_t``, but some
     pairs are never seen, so ``sup`` over all pairs cannot decay)."""
     A = pi_t.shape[1]
     out = np.zeros_like(pi_t)
@@ -284,7 +274,7 @@ def _garnet_settings(
         pi_t, _ = policy_iteration(mdl, sig[0], maximize=sig[1])
         other = _shifted(pi_t) if partial else None
         pi_b, _ = behaviour_with_concentrability(mdl, pi_t, C, other=other)
-        # Lemma 1's comparator is the reward-optimal policy in both garnet sweeps.
+        # lemma_1's comparator is the reward-optimal policy in both garnet sweeps.
         pi_cmp = pi_t if target == "reward" else policy_iteration(mdl, mdl.r)[0]
         out.append(
             Setting(
@@ -397,7 +387,7 @@ def sweep(name: str, profile: str) -> Sweep:
     return Sweep(name, settings, N, prof["seeds"], rows, time.perf_counter() - t0)
 
 
-# ----------------------------------------------------------------------------- corollary 1
+# ----------------------------------------------------------------------------- corollary_1
 @dataclass
 class KSetting:
     """One member of the cost-count family with its true lexicographic optimum."""
@@ -411,9 +401,9 @@ class KSetting:
 
 
 def k_thresholds(base: TabularCMDP, margin: float) -> np.ndarray:
-    """Corollary 1's thresholds, by a rule fixed before the run: in priority order,
+    """corollary_1's thresholds, by a rule fixed before the run: in priority order,
     ``kappa_j = m_j + margin (M_j - m_j)``, ``m_j`` the least ``J_cj`` over the policies
-    meeting ``kappa_0 .. kappa_{j-1}`` (Definition 3's stage ``j`` optimum), ``M_j`` the
+    meeting ``kappa_0 .. kappa_{j-1}`` (definition_3's stage ``j`` optimum), ``M_j`` the
     largest ``J_cj`` (unconstrained), both exact on the true model. Every stage is feasible
     with slack ``margin (M_j - m_j)``, and a reward-maximiser that ignored cost ``j`` would
     typically exceed ``kappa_j``, so the constraints bind and no member's limit-regime error
@@ -585,7 +575,7 @@ def _near_tie_run(target: str, gamma: float, C: float, delta: float, n: int, rng
 
 @functools.cache
 def near_tie_sweep(target: str, knob: str, profile: str) -> NearTie:
-    """Theorems 1 and 2 on near ties, the minimax construction (limit regime).
+    """theorem_1 and theorem_2 on near ties, the minimax construction (limit regime).
 
     The procedure, fixed before it was run: the instance depends on ``|D|``, so the measured
     quantity is the worst case over a family indexed by ``|D|`` (a fixed instance with a gap

@@ -1,7 +1,8 @@
-"""Tests of the network-size factor measurement (``network``; issue 7, "Also").
+"""Tests of the network-size factor measurement (``network``).
 
-The claim test runs ``measure_network_factor("ci")`` and asserts the recorded verdict
-(``NETWORK_EXPECTED``); the controls show the same fit and rule flag a factor that is too
+The claim test runs ``measure_network_factor("ci")`` and asserts the verdict the ledger
+records for ``thm1.network_factor`` and the factor comparison labels
+(``NETWORK_COMPARISON_EXPECTED``); the controls show the same fit and rule flag a factor that is too
 steep (a synthetic ``(d L log d)^1``, and the measured errors multiplied by ``x``).
 """
 
@@ -14,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from proofs_check.claims import claim
 from proofs_check.rates.network import (
     NETWORK_CLAIMED,
-    NETWORK_EXPECTED,
+    NETWORK_COMPARISON_EXPECTED,
     NETWORK_PROFILES,
     factor_comparison,
     measure_network_factor,
@@ -95,7 +97,7 @@ def test_batched_training_is_deterministic_and_covers_every_pair():
 def test_network_factor_verdict_matches_record():
     r = measure_network_factor("ci")
     assert r["id"] == "thm1.network_factor"
-    assert r["verdict"] == NETWORK_EXPECTED["verdict"], r["figure"]
+    assert r["verdict"] == claim("thm1.network_factor").expected, r["figure"]
     for key in ("figure", "evidence", "regime", "plot", "csv", "components", "table"):
         assert r[key]
     assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
@@ -103,10 +105,7 @@ def test_network_factor_verdict_matches_record():
     assert len(head) == 2
     # Recorded labels: near-zero CIs ("opposite" / "flat"); what must hold anywhere is that
     # the measured exponent is neither as steep as the factor nor steeper.
-    assert r["factor_comparison"] == {
-        "width": NETWORK_EXPECTED["width"],
-        "depth": NETWORK_EXPECTED["depth"],
-    }
+    assert r["factor_comparison"] == NETWORK_COMPARISON_EXPECTED
     for c in head:
         assert c["ci"][1] < NETWORK_CLAIMED, c["name"]
     # The deep critics were trained: at width 32 they sit on the empirical fixed point

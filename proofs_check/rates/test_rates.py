@@ -1,8 +1,8 @@
-"""Tests of the rate machinery and the recorded verdicts of the rate claims (issue 7).
+"""Tests of the rate machinery and the recorded verdicts of the rate claims.
 
 The claim tests run each ``measure_<claim>`` under the ``ci`` profile and assert the
-verdicts recorded in ``measures.EXPECTED`` (what was measured once the procedure was
-fixed): a change in the code, the data or the statistics shows up here.
+verdicts the ledger records (``expected`` of ``<claim>`` and ``<claim>.paper_regime`` in
+``proofs_check.claims``): a change in the code, the data or the statistics shows up here.
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proofs_check.rates import EXPECTED, MEASURES, decide, fit_exponent, n_for_eps, width_limit
+from proofs_check.claims import claim
+from proofs_check.rates import MEASURES, decide, fit_exponent, n_for_eps, width_limit
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -57,14 +58,15 @@ def test_n_for_eps_interpolates_and_censors():
 # ----------------------------------------------------------------------------- controls
 def test_control_true_exponent():
     r = MEASURES["control.rate_true_exponent"]("ci")
-    assert r["verdict"] == EXPECTED["control.rate_true_exponent"][0] == "consistent"
+    assert r["verdict"] == claim("control.rate_true_exponent").expected
+    assert all(c["verdict"] == "consistent" for c in r["components"])  # true by construction
     assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
 
 
 def test_control_wrong_exponent():
     r = MEASURES["control.rate_wrong_exponent"]("ci")
-    assert r["verdict"] == EXPECTED["control.rate_wrong_exponent"][0] == "inconsistent"
-    assert all(c["verdict"] == "inconsistent" for c in r["components"])
+    assert r["verdict"] == claim("control.rate_wrong_exponent").expected
+    assert all(c["verdict"] == "inconsistent" for c in r["components"])  # false by construction
 
 
 # ----------------------------------------------------------------------------- the claims
@@ -81,7 +83,8 @@ CLAIM_IDS = [
 def test_rate_claim_verdict_matches_record(cid):
     r = MEASURES[cid]("ci")
     assert r["id"] == cid
-    assert (r["verdict"], r["paper_regime_verdict"]) == EXPECTED[cid], r["figure"]
+    recorded = (claim(cid).expected, claim(f"{cid}.paper_regime").expected)
+    assert (r["verdict"], r["paper_regime_verdict"]) == recorded, r["figure"]
     for key in ("figure", "evidence", "regime", "plot", "csv", "components"):
         assert r[key]
     assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()

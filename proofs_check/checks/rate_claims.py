@@ -1,0 +1,52 @@
+"""The checks of the rate claims: adapters from the measurements of ``proofs_check.rates``
+(their procedures are in its modules' docstrings) to ledger :class:`~.common.Measurement`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .common import Measurement
+
+__all__ = ["rate_check", "measure_network_factor"]
+
+
+def rate_check(claim_id: str, regime: str = "headline") -> Callable[[], Measurement]:
+    """A rate claim measured by ``proofs_check.rates.measured(claim_id)``:
+    ``regime="headline"`` is the limit regime (the quantity as stated, estimation error
+    only); ``"paper"`` the estimation error of the paper's algorithm (xi = 0.7, beta = 1, on
+    the empirical model)."""
+
+    def check() -> Measurement:
+        from ..rates import measured
+
+        res = measured(claim_id)
+        if regime == "headline":
+            verdict = res["verdict"]
+            figure = f"{res['regime']}: {res['figure']}"
+        else:
+            verdict = res["paper_regime_verdict"]
+            paper = [c for c in res["components"] if c["role"] == "paper_estimation"]
+            bad = [c for c in paper if c["verdict"] != "consistent"] or paper
+            figure = f"{res['paper_regime']}: " + "; ".join(
+                f"{c['name']} {c['knob']}: exponent {c['slope']:.3g} "
+                f"[{c['ci'][0]:.3g}, {c['ci'][1]:.3g}] vs {c['claimed']:g} -> {c['verdict']}"
+                for c in bad[:3]
+            )
+        details = {"plot": res.get("plot"), "csv": res.get("csv"), "regime": regime}
+        return Measurement(verdict, figure, res["evidence"], details)
+
+    return check
+
+
+def measure_network_factor() -> Measurement:
+    """``thm1.network_factor``: the deep critic's error against d_theta L log d_theta at a
+    fixed |D| (``proofs_check.rates.network``; the procedure is in its docstring)."""
+    from ..rates.network import measured_network_factor
+
+    r = measured_network_factor()
+    return Measurement(
+        r["verdict"],
+        f"{r['regime']}: {r['figure']}",
+        r["evidence"],
+        {"plot": r["plot"], "csv": r["csv"], "factor_comparison": r["factor_comparison"]},
+    )

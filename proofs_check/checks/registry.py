@@ -1,0 +1,177 @@
+"""Which check measures which claim of the ledger (``proofs_check.claims``), and the runner.
+
+``CHECKS[claim id]`` is a function of no arguments returning a :class:`~.common.Measurement`;
+:func:`measure` runs it once per process, :func:`verdicts` runs every claim of the ledger and
+puts its record beside the measured verdict. Importing this module registers the gap function
+of every searched claim (``common.GAPS``, which ``test_counterexamples.py`` re-checks exactly).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+from ..claims import CLAIMS
+from . import alg, lexi, steps
+from .common import Measurement, comparator_setting, inequality_check, lemma_setting
+from .definitions import measure_cmdp_as_lexicographic
+from .rate_claims import measure_network_factor, rate_check
+
+__all__ = ["CHECKS", "measure", "verdicts"]
+
+Check = Callable[[], Measurement]
+
+
+def _search(claim_id: str, strategy, gap: Callable, **kw) -> tuple[str, Check]:
+    """``(claim_id, inequality_check(claim_id, strategy, gap, **kw))``."""
+    return claim_id, inequality_check(claim_id, strategy, gap, **kw)
+
+
+def _rates(claim_id: str) -> list[tuple[str, Check]]:
+    """A rate claim's limit-regime check and its ``.paper_regime`` twin."""
+    return [
+        (claim_id, rate_check(claim_id)),
+        (f"{claim_id}.paper_regime", rate_check(claim_id, "paper")),
+    ]
+
+
+_IDENTITY = "|lhs - rhs| <= 0"
+
+CHECKS: dict[str, Check] = dict(
+    [
+        # ------------------------------------------------------------------ lemma_1
+        _search("lemma1.contraction", lemma_setting(two_q=True), steps.gap_contraction),
+        _search("lemma1.eq19", lemma_setting(), steps.gap_eq19),
+        _search("lemma1.eq20", lemma_setting(), steps.gap_eq20),
+        _search("lemma1.eq20_corrected", lemma_setting(), steps.gap_eq20_corrected),
+        _search(
+            "lemma1.uniform_convergence",
+            lemma_setting(),
+            steps.gap_uniform_convergence,
+            what="lim gap <= 0",
+        ),
+        *_rates("lemma1.statement"),
+        # ------------------------------------------------------------------ theorem_1
+        _search("thm1.pdl", comparator_setting(), steps.gap_pdl, what=_IDENTITY),
+        _search("thm1.advantage_split", comparator_setting(), steps.gap_advantage_split),
+        _search("thm1.advantage_split.iql_v", comparator_setting(), steps.gap_advantage_split_iql),
+        _search(
+            "thm1.advantage_split.greedy",
+            comparator_setting(pi_safe="greedy"),
+            steps.gap_advantage_split_signed,
+        ),
+        _search("thm1.eq29_first", comparator_setting(), steps.gap_eq29_first),
+        _search("thm1.eq29", comparator_setting(), steps.gap_eq29),
+        _search("thm1.sup_as_mean", comparator_setting(), steps.gap_sup_as_mean, what=_IDENTITY),
+        _search("thm1.jensen", comparator_setting(), steps.gap_jensen),
+        _search("thm1.jensen.iql_v", comparator_setting(), steps.gap_jensen_iql),
+        _search("thm1.closeness", comparator_setting(), steps.gap_closeness),
+        _search("thm1.closeness.iql_v", comparator_setting(), steps.gap_closeness_iql),
+        _search("thm1.closeness.iql_v_bias", comparator_setting(), steps.gap_closeness_iql_bias),
+        _search("thm1.factor2", comparator_setting(pi_safe="awr"), steps.gap_factor2),
+        _search("thm1.factor2.greedy", comparator_setting(pi_safe="greedy"), steps.gap_factor2),
+        *_rates("thm1.statement"),
+        ("thm1.network_factor", measure_network_factor),
+        # ------------------------------------------------------ theorem_2, theorem_3, corollary_1
+        _search("thm2.factor2", comparator_setting(nu="r", pi_safe="awr"), steps.gap_factor2),
+        _search(
+            "thm2.factor2.greedy",
+            comparator_setting(nu="r", pi_safe="greedy"),
+            steps.gap_factor2,
+        ),
+        *_rates("thm2.statement"),
+        _search(
+            "thm3.inversion",
+            steps.rate_parameters(),
+            steps.gap_theorem3_inversion,
+            what="max bound = eps",
+        ),
+        *_rates("thm3.sample_complexity"),
+        *_rates("cor1.k_scaling"),
+        # ------------------------------------------------------ definitions, algorithms
+        ("def1.cmdp_as_lexicographic", measure_cmdp_as_lexicographic),
+        ("alg.loss_signs", alg.measure_loss_signs),
+        ("alg.lambda_update", alg.measure_lambda_update),
+        (
+            "alg.fixed_point",
+            lambda: lexi.measure_fixed_point(
+                "alg.fixed_point", "paper", ("dataset_value",), ("closed_form", "gradient")
+            ),
+        ),
+        (
+            "alg.fixed_point.limit",
+            lambda: lexi.measure_fixed_point(
+                "alg.fixed_point.limit", "limit", ("policy_exact",), ("closed_form",)
+            ),
+        ),
+        ("alg.phase_order", lexi.measure_phase_order),
+        ("alg.no_safety_drift", lambda: lexi.measure_no_safety_drift("alg.no_safety_drift")),
+        (
+            "alg.no_safety_drift.intended",
+            lambda: lexi.measure_no_safety_drift("alg.no_safety_drift.intended", ("intended",)),
+        ),
+        # ------------------------------------------------------------------ negative controls
+        _search(
+            "control.contraction_gamma2",
+            lemma_setting(two_q=True),
+            steps.gap_contraction_gamma2,
+        ),
+        _search("control.eq19_without_horizon", lemma_setting(), steps.gap_eq19_without_horizon),
+        _search(
+            "control.pdl_missing_factor",
+            comparator_setting(pi_star="arbitrary"),
+            steps.gap_pdl_missing_factor,
+            what=_IDENTITY,
+        ),
+        _search(
+            "control.contraction_optimality",
+            lemma_setting(two_q=True),
+            steps.gap_optimality_contraction,
+        ),
+        _search(
+            "control.pdl_any_pair",
+            comparator_setting(pi_star="arbitrary"),
+            steps.gap_pdl,
+            what=_IDENTITY,
+        ),
+        ("control.rate_true_exponent", rate_check("control.rate_true_exponent")),
+        ("control.rate_wrong_exponent", rate_check("control.rate_wrong_exponent")),
+    ]
+)
+
+if set(CHECKS) != {c.id for c in CLAIMS}:  # pragma: no cover - a programming error
+    raise RuntimeError(
+        "proofs_check.checks.registry: claims without a check "
+        f"{sorted({c.id for c in CLAIMS} - set(CHECKS))}, checks without a claim "
+        f"{sorted(set(CHECKS) - {c.id for c in CLAIMS})}"
+    )
+
+
+@functools.cache
+def measure(claim_id: str) -> Measurement:
+    """The measured verdict of one claim (cached for the process)."""
+    return CHECKS[claim_id]()
+
+
+def verdicts() -> list[dict]:
+    """Every claim of the ledger, in ledger order, with its measured and expected verdict,
+    figure and evidence."""
+    out = []
+    for c in CLAIMS:
+        m = measure(c.id)
+        out.append(
+            {
+                "id": c.id,
+                "label": c.label,
+                "location": c.location,
+                "kind": c.kind,
+                "statement": c.statement,
+                "regime": c.regime,
+                "verdict": m.verdict,
+                "expected": c.expected,
+                "figure": m.figure,
+                "evidence": m.evidence,
+                "condition": c.condition,
+            }
+        )
+    return out
