@@ -168,7 +168,12 @@ def cmd_verdicts(args: argparse.Namespace) -> int:
         for c in CLAIMS:
             print(f"{c.id:36s} {c.label}")
         return 0
-    rows = verdicts(args.claim or None, progress=not args.quiet)
+    rows = verdicts(
+        args.claim or None,
+        progress=not args.quiet,
+        scheduler=args.scheduler,
+        n_workers=args.workers,
+    )
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
@@ -356,7 +361,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_counterexamples(args: argparse.Namespace) -> int:
+    if args.write:
+        os.environ["LEXISAFE_WRITE_COUNTEREXAMPLES"] = "1"
+    from .checks.registry import verdicts
+
+    rows = verdicts(progress=True)
+    return 0 if all(r["verdict"] == r["expected"] for r in rows) else 1
+
+
 # ---------------------------------------------------------------------------- parser
+def _add_scheduler_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run claims as dask tasks: 'local' (an embedded LocalCluster sized to this "
+        "machine) or a scheduler address such as tcp://host:8786 (default: "
+        "$LEXISAFE_SCHEDULER, else one process)",
+    )
+    p.add_argument("--workers", type=int, help="workers of the local cluster (default: cores)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lexisafe",
@@ -372,7 +397,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--list", action="store_true", help="list the claim ids and stop")
     v.add_argument("--profile", choices=["ci", "thorough"], help="search and sweep sizes")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_scheduler_options(v)
     v.set_defaults(func=cmd_verdicts)
+
+    c = sub.add_parser("counterexamples", help="re-run the searches and store counterexamples")
+    c.add_argument("--write", action="store_true", help="overwrite the stored counterexamples")
+    c.set_defaults(func=cmd_counterexamples)
 
     r = sub.add_parser("report", help="write the verdicts as a report (README.md + figures)")
     r.add_argument("--out", required=True, metavar="DIR", help="where the report goes")

@@ -9,9 +9,10 @@ of every searched claim (``common.GAPS``, which ``test_counterexamples.py`` re-c
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from ..claims import CLAIMS
+from ..engine import map_tasks
 from . import alg, lexi, steps
 from .common import Measurement, comparator_setting, inequality_check, lemma_setting
 from .definitions import measure_cmdp_as_lexicographic
@@ -153,12 +154,35 @@ def measure(claim_id: str) -> Measurement:
     return CHECKS[claim_id]()
 
 
-def verdicts() -> list[dict]:
-    """Every claim of the ledger, in ledger order, with its measured and expected verdict,
-    figure and evidence."""
+def verdicts(
+    ids: Sequence[str] | None = None,
+    *,
+    progress: bool = False,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+) -> list[dict]:
+    """Every claim of the ledger (or those named in ``ids``), in ledger order, with its
+    measured and expected verdict, figure and evidence.
+
+    Claims are measured one task each through :func:`proofs_check.engine.map_tasks`: in this
+    process (``scheduler=None``: ``$LEXISAFE_SCHEDULER``, else serial) or on a dask cluster
+    (``"local"`` or an address), with the same results; ``progress`` shows a bar over the
+    claims, labelled with the claim id.
+    """
+    wanted = None if ids is None else set(ids)
+    if wanted is not None and wanted - set(CHECKS):
+        raise KeyError(f"unknown claim id(s): {sorted(wanted - set(CHECKS))}")
+    chosen = [c for c in CLAIMS if wanted is None or c.id in wanted]
+    measured = map_tasks(
+        measure,
+        [c.id for c in chosen],
+        scheduler=scheduler,
+        n_workers=n_workers,
+        desc="claims",
+        progress=progress,
+    )
     out = []
-    for c in CLAIMS:
-        m = measure(c.id)
+    for c, m in zip(chosen, measured, strict=True):
         out.append(
             {
                 "id": c.id,
