@@ -1,6 +1,8 @@
 """lexi_tabular: finite CMDPs and their exact answers (the ground truth of lexisafe-check)."""
 
 from .algorithms import (
+    CorrectedLexiSafeResult,
+    CorrectedStage,
     IQLCritic,
     LexiSafeResult,
     awr_policy,
@@ -11,6 +13,7 @@ from .algorithms import (
     expectile_loss,
     expectile_weights,
     iql_policy,
+    lexisafe_corrected_tabular,
     lexisafe_tabular,
     policy_weights,
     tabular_iql,
@@ -96,6 +99,9 @@ __all__ = [
     "ROW_SUM_TOL",
     "TabularCMDP",
     "compare_to_optimum",
+    "lexisafe_corrected_tabular",
+    "CorrectedLexiSafeResult",
+    "CorrectedStage",
     "save_cmdp",
     "load_cmdp",
     "OptimumComparison",

@@ -474,6 +474,30 @@ _MAIN: tuple[Claim, ...] = (
         "holds",
     ),
     Claim(
+        "alg.fixed_point.corrected",
+        "alg:lexisafe_multi_single_theta_clean",
+        "alg:algorithm, alg:lexisafe_multi_single_theta_clean (Algorithms 1, 2) with the "
+        "corrections of docs/paper_notes.md ('What the correction changes and why')",
+        "the corrected algorithm (intended signs, closed-loop critics and cost estimate, "
+        "sequential definition_3 stages with relaxed stages held at least value + slack, beta "
+        "annealed to beta_max, projected-Newton dual ascent) has as its infinite-data fixed "
+        "point the optimum of definition_1 / definition_3 restricted to the behaviour support",
+        "algorithm behaviour",
+        "lexisafe_corrected_tabular on the true model at its defaults (beta = 10^k / nu_max up "
+        "to log(1/p_min) / (1e-5 nu_max), hold slack 1e-7 c_max/(1-gamma)) vs "
+        "solve_lexicographic(restrict=Support(pi_b), on_infeasible='relax'); the 12 garnets "
+        "of alg.fixed_point, the same recipe at K = 3 (seeds 0, 1), and driving_cmdp "
+        "(Dirichlet behaviour minus one action per state: binding / slack / unreachable; "
+        "kappa = (0.2, 1.0) in both orders with it and with the uniform behaviour): 25 cases; "
+        "rule: holds iff every run converged and max(|J_r gap|, max_j |J_cj gap|) <= 1e-3 "
+        "max(r_max, c_max)/(1-gamma) on every case",
+        "holds",
+        condition="each correction is needed on these instances: the paper's lambda estimate, "
+        "beta = 1, or the printed signs each give a distance above 1e-3 "
+        "(tests/test_corrected_tabular.py, negative controls); what remains is lam_hold * slack "
+        "from relaxed stages (worst 2.4e-5: driving, uniform behaviour, speed first, lam = 238)",
+    ),
+    Claim(
         "alg.phase_order",
         "fig:lexi_multi_cost",
         "fig:lexi_multi_cost",

@@ -11,7 +11,9 @@ Every network of the paper is replaced by its exact tabular minimiser:
 
 Modules: ``iql`` (expectiles, ``IQLCritic``, ``tabular_iql``), ``awr`` (the closed-form and
 gradient policy steps), ``lexisafe`` (the phases' weights ``policy_weights``, the printed and
-intended transcriptions of the losses, and ``lexisafe_tabular``), ``baselines`` (IQL, the
+intended transcriptions of the losses, and ``lexisafe_tabular``), ``corrected``
+(``lexisafe_corrected_tabular``: the paper's algorithm with the ledger's corrections; its
+fixed point is the support-restricted lexicographic optimum), ``baselines`` (IQL, the
 flat weighted-cost ablation, BC-All, BC-Safe).
 """
 
@@ -23,10 +25,22 @@ from .baselines import (
     iql_policy,
     weighted_iql_policy,
 )
+from .corrected import (
+    CorrectedLexiSafeResult,
+    CorrectedStage,
+    default_beta_schedule,
+    lexisafe_corrected_tabular,
+    soft_best_response,
+)
 from .iql import IQLCritic, expectile, expectile_loss, expectile_weights, tabular_iql
 from .lexisafe import LexiSafeResult, lexisafe_tabular, policy_weights
 
 __all__ = [
+    "lexisafe_corrected_tabular",
+    "CorrectedLexiSafeResult",
+    "CorrectedStage",
+    "default_beta_schedule",
+    "soft_best_response",
     "expectile_loss",
     "expectile",
     "expectile_weights",

@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 from ..claims import CLAIMS
 from ..engine import map_tasks
-from . import alg, lexi, steps
+from . import alg, corrected, lexi, steps
 from .common import Measurement, comparator_setting, inequality_check, lemma_setting
 from .definitions import measure_cmdp_as_lexicographic
 from .rate_claims import measure_network_factor, rate_check
@@ -105,6 +105,7 @@ CHECKS: dict[str, Check] = dict(
                 "alg.fixed_point.limit", "limit", ("policy_exact",), ("closed_form",)
             ),
         ),
+        ("alg.fixed_point.corrected", corrected.measure_fixed_point_corrected),
         ("alg.phase_order", lexi.measure_phase_order),
         ("alg.no_safety_drift", lambda: lexi.measure_no_safety_drift("alg.no_safety_drift")),
         (
