@@ -4,6 +4,13 @@ The dataset may be a ``lexi_tabular.data.OfflineDataset`` or any mapping / objec
 the DSRL keys ``observations, actions, rewards, costs, next_observations, terminals,
 timeouts`` (numpy arrays); tabular datasets also carry integer ``states, next_states``,
 which become one-hot features unless ``features`` is given.
+
+Validation (``InvalidDatasetError``, naming the key and what to fix) runs before anything
+is converted: a missing key (``timeouts`` included: DSRL's own loader refuses a file
+without it), an empty dataset, row counts that disagree, observations and next
+observations of different widths, non-numeric or non-finite values, discrete actions or
+states out of range, and (with ``max_action``) continuous actions outside
+``[-max_action, max_action]``.
 """
 
 from __future__ import annotations
@@ -15,7 +22,15 @@ import torch
 
 from lexi_tabular.errors import InvalidDatasetError
 
-__all__ = ["Batch", "ReplayBuffer", "get_field", "trajectory_ids", "safe_trajectory_mask"]
+__all__ = [
+    "Batch",
+    "ReplayBuffer",
+    "get_field",
+    "n_rows",
+    "check_action_range",
+    "trajectory_ids",
+    "safe_trajectory_mask",
+]
 
 
 class Batch(NamedTuple):
@@ -33,6 +48,74 @@ class Batch(NamedTuple):
     """``(G, N, d)`` features of s'."""
     not_done: torch.Tensor
     """``(G, N)``: 0 where the transition is terminal (no bootstrap), else 1."""
+
+
+def _fail(key: str, problem: str) -> InvalidDatasetError:
+    return InvalidDatasetError(f"{key}: {problem}")
+
+
+def _array(key: str, value: Any, dtype: Any = None) -> np.ndarray:
+    """``value`` as a numpy array of real numbers (or booleans), or a named error."""
+    if value is None:
+        raise _fail(key, "missing from the dataset")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise _fail(key, f"cannot be read as an array ({exc})") from exc
+    if arr.dtype.kind == "c":
+        raise _fail(key, "complex values are not allowed")
+    if not (
+        arr.dtype == bool
+        or np.issubdtype(arr.dtype, np.integer)
+        or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise _fail(key, f"expected numbers, got dtype {arr.dtype}")
+    if arr.ndim == 0:
+        raise _fail(key, "expected one row per transition, got a scalar")
+    if dtype is None:
+        return arr
+    with np.errstate(over="ignore"):  # a float32 overflow is reported by _finite
+        return arr.astype(dtype, copy=False)
+
+
+def _finite(key: str, arr: np.ndarray) -> None:
+    if np.issubdtype(arr.dtype, np.floating):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise _fail(
+                key,
+                f"row {int(np.argwhere(bad)[0][0])} is NaN or inf (in the buffer's float32, "
+                "where |x| > 3.4e38 overflows to inf)",
+            )
+
+
+def n_rows(dataset: Any) -> int:
+    """The number of transitions of a DSRL-layout dataset (``len(actions)``), checked first:
+    ``InvalidDatasetError`` if there is no dataset, no ``actions``, or no row."""
+    if dataset is None:
+        raise _fail("dataset", "None; pass a DSRL-layout mapping or an OfflineDataset")
+    act = _array("actions", get_field(dataset, "actions"))
+    if act.shape[0] == 0:
+        raise _fail("actions", "the dataset is empty (0 transitions)")
+    return int(act.shape[0])
+
+
+def check_action_range(act: Any, max_action: float) -> None:
+    """``InvalidDatasetError`` unless every continuous action lies in
+    ``[-max_action, max_action]`` (the Gaussian policy's range, ``max_action * tanh``): names
+    the largest ``|action|``, its row and ``max_action``. Compared in float32, the buffer's
+    precision (an action within the bound before rounding stays within it after)."""
+    a = np.abs(np.asarray(act, dtype=np.float32).reshape(len(act), -1))
+    bound = np.float32(max_action)
+    if (a > bound).any():
+        i = int(np.argmax(a.max(axis=1)))
+        raise _fail(
+            "actions",
+            f"largest |action| = {float(a.max()):.6g} (row {i}) exceeds max_action = "
+            f"{float(max_action):.6g}: the policy's actions are max_action * tanh(.), so it "
+            "could never take it; pass max_action >= that (e.g. the action space's bound) "
+            "or rescale the actions",
+        )
 
 
 def get_field(dataset: Any, key: str, default: Any = None) -> Any:
@@ -53,10 +136,23 @@ def trajectory_ids(terminals: np.ndarray, timeouts: np.ndarray) -> np.ndarray:
 def safe_trajectory_mask(dataset: Any, kappa_episode: Any) -> np.ndarray:
     """Rows of the trajectories whose undiscounted cost sum is within ``kappa_episode`` for
     every cost (the data of BC-Safe). Returns a boolean mask ``(N,)``."""
-    costs = np.asarray(get_field(dataset, "costs"), dtype=np.float64)
+    n = n_rows(dataset)
+    costs = _array("costs", get_field(dataset, "costs"), np.float64)
     costs = costs[:, None] if costs.ndim == 1 else costs
-    kappa = np.broadcast_to(np.asarray(kappa_episode, dtype=np.float64), (costs.shape[1],))
-    ids = trajectory_ids(get_field(dataset, "terminals"), get_field(dataset, "timeouts"))
+    if costs.ndim != 2:
+        raise _fail("costs", f"expected shape ({n},) or ({n}, K), got {costs.shape}")
+    _finite("costs", costs)
+    ends = {k: _array(k, get_field(dataset, k), bool) for k in ("terminals", "timeouts")}
+    for key, arr in (("costs", costs), *ends.items()):
+        if len(arr) != n:
+            raise _fail(key, f"has {len(arr)} rows, actions has {n}")
+    try:
+        kappa = np.broadcast_to(np.asarray(kappa_episode, dtype=np.float64), (costs.shape[1],))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"kappa_episode = {kappa_episode!r}: expected one budget per cost ({costs.shape[1]})"
+        ) from exc
+    ids = trajectory_ids(ends["terminals"].reshape(n), ends["timeouts"].reshape(n))
     n_traj = int(ids.max()) + 1 if len(ids) else 0
     totals = np.zeros((n_traj, costs.shape[1]))
     np.add.at(totals, ids, costs)
@@ -79,6 +175,11 @@ class ReplayBuffer:
             ``max(actions) + 1``.
         device: where the tensors live (``LexiSafeConfig.device``); minibatch indices are
             drawn on the CPU and moved (``lexi_deep.device``).
+        max_action: for continuous actions, the bound every ``|action|`` must respect
+            (``None``: not checked; ``train`` passes its ``max_action``).
+
+    Raises:
+        InvalidDatasetError: the data breaks a rule (module docstring); names the key.
     """
 
     def __init__(
@@ -92,79 +193,136 @@ class ReplayBuffer:
         use_observations: bool = False,
         n_actions: int | None = None,
         device: str | torch.device = "cpu",
+        max_action: float | None = None,
     ):
-        for key in ("actions", "rewards", "costs", "terminals"):
+        n = n_rows(dataset)
+        for key in ("rewards", "costs", "terminals", "timeouts"):
             if get_field(dataset, key) is None:
-                raise InvalidDatasetError(f"{key}: missing from the dataset")
-        states = get_field(dataset, "states")
-        n = len(get_field(dataset, "actions"))
+                hint = (
+                    " (DSRL datasets always carry it; DSRL's loader refuses a file without "
+                    "it): if no episode was cut, add timeouts = np.zeros(N, bool)"
+                    if key == "timeouts"
+                    else ""
+                )
+                raise _fail(key, f"missing from the dataset{hint}")
         rows = np.ones(n, bool) if mask is None else np.asarray(mask, bool)
         if rows.shape != (n,):
             raise InvalidDatasetError(f"mask: expected shape ({n},), got {rows.shape}")
+        states = get_field(dataset, "states")
         if states is not None and not use_observations:
-            states = np.asarray(states, np.int64)
-            next_states = np.asarray(get_field(dataset, "next_states"), np.int64)
+            states = _array("states", states)
+            next_states = _array("next_states", get_field(dataset, "next_states"))
+            for key, arr in (("states", states), ("next_states", next_states)):
+                if arr.shape != (n,):
+                    raise _fail(
+                        key, f"expected shape ({n},) (one per row of actions), got {arr.shape}"
+                    )
+                if not np.issubdtype(arr.dtype, np.integer) and not (
+                    np.issubdtype(arr.dtype, np.floating)
+                    and np.isfinite(arr).all()
+                    and (arr == np.round(arr)).all()
+                ):
+                    raise _fail(key, f"expected integer states, got dtype {arr.dtype}")
             if n_states is None:
                 n_states = get_field(dataset, "n_states") or get_field(dataset, "S")
             if n_states is None:
                 n_states = int(max(states.max(), next_states.max())) + 1
-            table = (
-                np.eye(int(n_states), dtype=np.float32)
-                if features is None
-                else np.asarray(features, np.float32)
-            )
-            if table.shape[0] != int(n_states):
-                raise InvalidDatasetError(
-                    f"features: expected {n_states} rows (one per state), got {table.shape[0]}"
-                )
+            n_states = int(n_states)
+            states, next_states = states.astype(np.int64), next_states.astype(np.int64)
+            for key, arr in (("states", states), ("next_states", next_states)):
+                out = (arr < 0) | (arr >= n_states)
+                if out.any():
+                    i = int(np.argmax(out))
+                    raise _fail(key, f"row {i} = {arr[i]} out of range [0, n_states = {n_states})")
+            if features is None:
+                table = np.eye(n_states, dtype=np.float32)
+            else:
+                table = _array("features", features, np.float32)
+                if table.ndim != 2 or table.shape[0] != n_states:
+                    raise InvalidDatasetError(
+                        f"features: expected shape ({n_states}, d) (one row per state), "
+                        f"got {table.shape}"
+                    )
+                _finite("features", table)
             obs, next_obs = table[states], table[next_states]
-            self.n_states: int | None = int(n_states)
+            self.n_states: int | None = n_states
         else:
-            obs = np.asarray(get_field(dataset, "observations"), np.float32)
-            next_obs = np.asarray(get_field(dataset, "next_observations"), np.float32)
+            obs = _array("observations", get_field(dataset, "observations"), np.float32)
+            next_obs = _array(
+                "next_observations", get_field(dataset, "next_observations"), np.float32
+            )
             self.n_states = None
-        obs = obs.reshape(len(obs), -1)
-        next_obs = next_obs.reshape(len(next_obs), -1)
-        costs = np.asarray(get_field(dataset, "costs"), np.float32)
+        for key, arr in (("observations", obs), ("next_observations", next_obs)):
+            if len(arr) != n:
+                raise _fail(key, f"has {len(arr)} rows, actions has {n}")
+        obs = obs.reshape(n, -1)
+        next_obs = next_obs.reshape(n, -1)
+        if next_obs.shape[1] != obs.shape[1]:
+            raise _fail(
+                "next_observations",
+                f"width {next_obs.shape[1]} differs from observations' {obs.shape[1]} "
+                f"(shapes {next_obs.shape} and {obs.shape}): both must be features of "
+                "the same space",
+            )
+        rew = _array("rewards", get_field(dataset, "rewards"), np.float32)
+        costs = _array("costs", get_field(dataset, "costs"), np.float32)
+        term = _array("terminals", get_field(dataset, "terminals"))
+        for key, arr in (("rewards", rew), ("costs", costs), ("terminals", term)):
+            if len(arr) != n:
+                raise _fail(key, f"has {len(arr)} rows, actions has {n}")
+        if rew.ndim == 2 and rew.shape[1] == 1:
+            rew = rew[:, 0]
+        if rew.ndim != 1:
+            raise _fail("rewards", f"expected shape ({n},), got {rew.shape}")
         costs = costs[:, None] if costs.ndim == 1 else costs
+        if costs.ndim != 2:
+            raise _fail("costs", f"expected shape ({n},) or ({n}, K), got {costs.shape}")
+        if term.shape not in ((n,), (n, 1)) or not np.isin(term, (0, 1)).all():
+            raise _fail("terminals", f"expected ({n},) booleans (0/1), got shape {term.shape}")
         for key, arr in (
             ("observations", obs),
             ("next_observations", next_obs),
-            ("rewards", get_field(dataset, "rewards")),
-            ("costs", costs),
-            ("terminals", get_field(dataset, "terminals")),
-        ):
-            if len(arr) != n:
-                raise InvalidDatasetError(f"{key}: has {len(arr)} rows, actions has {n}")
-        for key, arr in (
-            ("observations", obs),
-            ("rewards", get_field(dataset, "rewards")),
+            ("rewards", rew),
             ("costs", costs),
         ):
-            if not np.isfinite(np.asarray(arr, np.float64)).all():
-                raise InvalidDatasetError(f"{key}: contains NaN or inf")
-        act = np.asarray(get_field(dataset, "actions"))
+            _finite(key, arr)
+        act = _array("actions", get_field(dataset, "actions"))
         if discrete is None:
             discrete = act.ndim == 1 and np.issubdtype(act.dtype, np.integer)
         self.discrete = bool(discrete)
         if self.discrete:
-            act_t = torch.as_tensor(act[rows].astype(np.int64))
+            if act.ndim != 1 or not (
+                np.issubdtype(act.dtype, np.integer)
+                or (np.isfinite(act).all() and (act == np.round(act)).all())
+            ):
+                raise _fail("actions", f"discrete actions must be (N,) integers, got {act.dtype}")
+            act = act.astype(np.int64)
             self.action_dim = int(
                 n_actions
                 or get_field(dataset, "n_actions")
                 or get_field(dataset, "A")
                 or int(act.max()) + 1
             )
+            out = (act < 0) | (act >= self.action_dim)
+            if out.any():
+                i = int(np.argmax(out))
+                raise _fail(
+                    "actions", f"row {i} = {act[i]} out of range [0, n_actions = {self.action_dim})"
+                )
+            act_t = torch.as_tensor(act[rows])
         else:
-            act = act.reshape(len(act), -1).astype(np.float32)
+            act = act.reshape(n, -1).astype(np.float32)
+            _finite("actions", act)
+            if max_action is not None:
+                check_action_range(act, max_action)
             act_t = torch.as_tensor(act[rows])
             self.action_dim = act.shape[1]
         self.obs = torch.as_tensor(obs[rows])
         self.next_obs = torch.as_tensor(next_obs[rows])
         self.act = act_t
-        self.rew = torch.as_tensor(np.asarray(get_field(dataset, "rewards"), np.float32)[rows])
+        self.rew = torch.as_tensor(rew[rows])
         self.cost = torch.as_tensor(costs[rows])
-        term = np.asarray(get_field(dataset, "terminals"), bool)[rows]
+        term = term.reshape(n).astype(bool)[rows]
         self.not_done = torch.as_tensor((~term).astype(np.float32))
         self.obs_dim = self.obs.shape[1]
         self.n_costs = self.cost.shape[1]

@@ -20,7 +20,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .buffer import ReplayBuffer, safe_trajectory_mask
+from lexi_tabular.algorithms.lexisafe import infeasible_thresholds, warn_infeasible_thresholds
+from lexi_tabular.data import dataset_state_model
+from lexi_tabular.errors import InvalidCMDPError, InvalidDatasetError
+
+from .buffer import ReplayBuffer, check_action_range, get_field, n_rows, safe_trajectory_mask
 from .config import LexiSafeConfig
 from .device import resolve_device
 from .trainers import ALGORITHMS, NonFiniteLossError, build_trainer
@@ -36,6 +40,8 @@ __all__ = [
     "InvalidCheckpointError",
     "CHECKPOINT_KEYS",
     "progress_fields",
+    "check_kappa_on_data",
+    "KAPPA_CHECK_MAX_PAIRS",
 ]
 
 
@@ -134,6 +140,64 @@ def progress_fields(info: dict[str, float], kappa: Any) -> dict[str, str]:
     return out
 
 
+#: ``check_kappa_on_data`` solves its small LPs only up to this many state-action pairs (a
+#: larger tabular dataset is not checked; ``train(check_kappa=...)`` turns it off anyway).
+KAPPA_CHECK_MAX_PAIRS = 50_000
+
+
+def check_kappa_on_data(config: LexiSafeConfig, dataset: Any, buffer: ReplayBuffer) -> list:
+    """Warn (``InfeasibleThresholdWarning``, once) when a ``config.kappa_j`` is below the
+    least achievable value of what it thresholds, for a tabular dataset (integer
+    ``states``, discrete actions); returns the ``(j, kappa_j, least_j)`` found.
+
+    Units, like with like: ``LexiSafeConfig.kappa`` thresholds the trainer's
+    ``C_hat_j = E_{s~batch}[V^c_j(s)]``, the dataset-state average of the cost value (not
+    ``J`` from ``d0``). For a policy ``pi`` that average is ``E_{s~D}[V^c_pi(s)]``, which is
+    ``J_c(pi)`` on ``lexi_tabular.data.dataset_state_model`` (the empirical model, ``d0`` =
+    the data's state law, terminal rows absorbing, ``gamma = config.gamma``); its least value
+    over the policies in the data's support is computed exactly there
+    (``lexi_tabular.algorithms.infeasible_thresholds``, cost ``order[i]`` subject to the
+    earlier costs' thresholds). Pairs the data never shows cost 0 in that model, so the
+    least values are lower bounds and a warned threshold cannot be met on the data. (The
+    trainer's own ``C_hat`` is an expectile of the behaviour's cost values, which is at
+    least this least value, so it stays above such a ``kappa`` whatever the policy does.)
+    Nothing is checked for observation-feature datasets (their least achievable value is
+    not computable exactly) nor above ``KAPPA_CHECK_MAX_PAIRS`` state-action pairs.
+    """
+    states = get_field(dataset, "states")
+    if states is None or buffer.n_states is None or not buffer.discrete:
+        return []
+    if buffer.n_states * buffer.action_dim > KAPPA_CHECK_MAX_PAIRS:
+        log.info("kappa not checked: %d pairs", buffer.n_states * buffer.action_dim)
+        return []
+    try:
+        model, pi_b = dataset_state_model(
+            states,
+            get_field(dataset, "actions"),
+            get_field(dataset, "next_states"),
+            get_field(dataset, "costs"),
+            get_field(dataset, "terminals"),
+            buffer.n_states,
+            buffer.action_dim,
+            config.gamma,
+        )
+    except InvalidCMDPError as exc:  # e.g. negative costs: no such model to check on
+        log.info("kappa not checked: %s", exc)
+        return []
+    if model.K != config.n_costs:
+        return []
+    bad = infeasible_thresholds(model, config.kappa, pi_b=pi_b, order=config.order)
+    warn_infeasible_thresholds(
+        bad,
+        "C_hat_j = E_{s~D}[V^c_j(s)], the dataset-state average of the cost value "
+        f"(LexiSafeConfig.kappa, gamma = {config.gamma:g})",
+        "the policies in the data's support on the dataset's empirical model (terminal rows "
+        "absorbing; unseen pairs cost 0, so these are lower bounds)",
+        stacklevel=3,
+    )
+    return bad
+
+
 def train(
     config: LexiSafeConfig,
     dataset: Any,
@@ -153,6 +217,7 @@ def train(
     features: Any = None,
     max_action: float = 1.0,
     buffer: ReplayBuffer | None = None,
+    check_kappa: bool = True,
 ) -> TrainResult:
     """Train ``algorithm`` (one of ``ALGORITHMS``) on ``dataset`` until ``steps`` gradient
     steps in total have run.
@@ -172,16 +237,26 @@ def train(
             steps otherwise (a log file, CI).
         n_states, n_actions, features, max_action: passed to the buffer / Gaussian policy.
         buffer: a prebuilt buffer (skips building one from ``dataset``).
+        check_kappa: LexiSafe on a tabular dataset: warn when a ``kappa_j`` cannot be met on
+            the data (``check_kappa_on_data``; a few small LPs, before training).
 
     Raises:
+        InvalidDatasetError: the dataset is malformed (checked before anything else:
+            an empty dataset, missing keys, mismatched widths, continuous actions outside
+            ``[-max_action, max_action]``, ...; see ``ReplayBuffer``).
         NonFiniteLossError: a loss became NaN or inf; names the loss and the step, and the
             last good checkpoint (which is left untouched).
     """
+    if not isinstance(config, LexiSafeConfig):
+        raise TypeError(f"config: expected a LexiSafeConfig, got {type(config).__name__}")
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm = {algorithm!r}: expected one of {ALGORITHMS}")
-    if steps < 0:
-        raise ValueError(f"steps = {steps}: must be >= 0")
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 0:
+        raise ValueError(f"steps = {steps!r}: must be an integer >= 0")
+    if not (isinstance(max_action, (int, float, np.number)) and 0 < float(max_action) < np.inf):
+        raise ValueError(f"max_action = {max_action!r}: must be a finite number > 0")
     if buffer is None:
+        n_rows(dataset)  # an empty or missing dataset is named before anything else
         mask = None
         if algorithm == "bc_safe":
             if kappa_episode is None:
@@ -194,6 +269,17 @@ def train(
             features=features,
             mask=mask,
             device=resolve_device(config.device),
+            max_action=max_action,
+        )
+    elif not buffer.discrete:
+        try:
+            check_action_range(buffer.act.cpu().numpy(), max_action)
+        except InvalidDatasetError as exc:
+            raise InvalidDatasetError(f"buffer: {exc}") from None
+    if algorithm == "lexisafe" and buffer.n_costs != config.n_costs:
+        raise InvalidDatasetError(
+            f"costs: the dataset has {buffer.n_costs} cost column(s), LexiSafeConfig.kappa "
+            f"has {config.n_costs} threshold(s): give one kappa per cost column"
         )
     trainer = build_trainer(
         config,
@@ -205,6 +291,8 @@ def train(
         cost_weights=cost_weights,
         max_action=max_action,
     )
+    if check_kappa and algorithm == "lexisafe" and dataset is not None:
+        check_kappa_on_data(config, dataset, buffer)
     gen = sampling_generator(config.seed)
     start = 0
     last_good: str | None = None

@@ -24,10 +24,12 @@ from .algorithms import (
 from .cmdp import ROW_SUM_TOL, TabularCMDP
 from .compare import OptimumComparison, OptimumReference, compare_to_optimum
 from .data import (
+    DSRLDataset,
     EmpiricalModel,
     OfflineDataset,
     behaviour_with_concentrability,
     epsilon_mixture,
+    load_dsrl,
     mixture,
     safe_unsafe_behaviour,
     sample_dataset,
@@ -37,6 +39,7 @@ from .data import concatenate as concatenate_datasets
 from .envs import ENV_IDS, TabularCMDPEnv, make_env, register_envs
 from .errors import (
     InfeasibleError,
+    InfeasibleThresholdWarning,
     InvalidCMDPError,
     InvalidDatasetError,
     InvalidPolicyError,
@@ -99,6 +102,9 @@ __all__ = [
     "ROW_SUM_TOL",
     "TabularCMDP",
     "compare_to_optimum",
+    "load_dsrl",
+    "DSRLDataset",
+    "InfeasibleThresholdWarning",
     "lexisafe_corrected_tabular",
     "CorrectedLexiSafeResult",
     "CorrectedStage",

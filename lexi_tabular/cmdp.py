@@ -10,6 +10,7 @@ sparse: above ``SPARSE_ABOVE`` states, builders default to CSR); ``r`` is ``(S, 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,10 +23,18 @@ from .errors import InvalidCMDPError
 __all__ = ["TabularCMDP", "ROW_SUM_TOL", "SPARSE_ABOVE"]
 
 #: Tolerance on ``|sum_s2 P(s2|s,a) - 1|`` and ``|sum d0 - 1|`` accepted by validation.
+#: Rows normalised in float32 (errors of order 1e-7) are rejected, with a hint to
+#: renormalise in float64: a row-sum error ``eps`` moves values by up to
+#: ``eps / (1 - gamma)^2`` relative (1e-3 at ``gamma = 0.99``, ``eps = 1e-7``), far above the
+#: 1e-7 to which exact answers are verified.
 ROW_SUM_TOL = 1e-8
+#: Row-sum errors up to this size are reported as float32-scale rounding (the hint above).
+_FLOAT32_SCALE = 1e-5
 #: Above this many states, code that builds a ``P`` (``garnet``, ``from_gymnasium``,
 #: ``EmpiricalModel.P_hat``) makes it sparse unless told otherwise.
 SPARSE_ABOVE = 2000
+
+_ComplexWarning = getattr(getattr(np, "exceptions", np), "ComplexWarning", Warning)
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -33,11 +42,34 @@ def _readonly(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def _finite_array(name: str, value: Any, ndim: int) -> np.ndarray:
+def _float_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a new float64 array, or ``InvalidCMDPError`` (complex input included:
+    numpy would drop the imaginary part with only a warning)."""
+    if value is None:
+        raise InvalidCMDPError(f"{name}: missing (got None)")
+    if getattr(getattr(value, "dtype", None), "kind", None) == "c":
+        raise InvalidCMDPError(f"{name}: complex values are not allowed")
     try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", _ComplexWarning)
+            return np.array(value, dtype=np.float64, copy=True)
+    except (TypeError, ValueError, OverflowError, _ComplexWarning) as exc:
         raise InvalidCMDPError(f"{name}: cannot be converted to a float64 array ({exc})") from exc
+
+
+def _row_sum_hint(err: float, name: str = "P") -> str:
+    """What to do about a row of ``name`` (``P`` or ``d0``) summing to ``1 + err``."""
+    if abs(err) <= _FLOAT32_SCALE:
+        return (
+            f"; |sum - 1| = {abs(err):.2g} is float32-scale rounding: renormalise in float64, "
+            f"e.g. {name} = np.asarray({name}, dtype=np.float64); "
+            f"{name} /= {name}.sum(axis=-1, keepdims=True)"
+        )
+    return ""
+
+
+def _finite_array(name: str, value: Any, ndim: int) -> np.ndarray:
+    arr = _float_array(name, value)
     if arr.ndim != ndim:
         raise InvalidCMDPError(f"{name}: expected {ndim} dimensions, got shape {arr.shape}")
     bad = ~np.isfinite(arr)
@@ -101,8 +133,13 @@ class TabularCMDP:
             raise InvalidCMDPError(
                 f"r: needs at least one state and one action, got shape {r.shape}"
             )
+        implied, p_shape = self._sizes_of_P(self.P)
+        if implied is not None and implied != (S, A):
+            raise InvalidCMDPError(
+                f"r: expected shape (S, A) = {implied} to match P (shape {p_shape}), got {r.shape}"
+            )
         P = self._validate_P(self.P, S, A)
-        c = np.asarray(self.c, dtype=np.float64) if self.c is not None else np.zeros((0, S, A))
+        c = _float_array("c", self.c) if self.c is not None else np.zeros((0, S, A))
         if c.ndim == 2:
             raise InvalidCMDPError(
                 f"c: expected shape (K, S, A) = (K, {S}, {A}), got {c.shape}; "
@@ -126,20 +163,27 @@ class TabularCMDP:
             raise InvalidCMDPError(f"d0[{i}] = {d0[i]!r}: probabilities must be >= 0")
         if abs(d0.sum() - 1.0) > ROW_SUM_TOL:
             raise InvalidCMDPError(
-                f"d0: sums to {d0.sum()!r}, not 1 (tolerance {ROW_SUM_TOL}); not a distribution"
+                f"d0: sums to {float(d0.sum())!r}, not 1 (tolerance ROW_SUM_TOL = {ROW_SUM_TOL}); "
+                f"not a distribution{_row_sum_hint(float(d0.sum()) - 1.0, 'd0')}"
             )
         if self.kappa is None:
             kappa = np.full(K, np.inf)
         else:
-            kappa = np.array(self.kappa, dtype=np.float64, copy=True).reshape(-1)
+            kappa = _float_array("kappa", self.kappa).reshape(-1)
             if kappa.shape != (K,):
                 raise InvalidCMDPError(
                     f"kappa: expected {K} thresholds (one per cost), got shape {kappa.shape}"
                 )
             if np.isnan(kappa).any():
                 raise InvalidCMDPError(f"kappa[{int(np.argmax(np.isnan(kappa)))}]: is NaN")
-        r_bound = None if self.r_bound is None else float(self.r_bound)
-        c_bound = None if self.c_bound is None else float(self.c_bound)
+        bounds = {}
+        for name in ("r_bound", "c_bound"):
+            b = getattr(self, name)
+            try:
+                bounds[name] = None if b is None else float(b)
+            except (TypeError, ValueError) as exc:
+                raise InvalidCMDPError(f"{name} = {b!r}: not a number") from exc
+        r_bound, c_bound = bounds["r_bound"], bounds["c_bound"]
         for name, b in (("r_bound", r_bound), ("c_bound", c_bound)):
             if b is not None and not (np.isfinite(b) and b > 0):
                 raise InvalidCMDPError(f"{name} = {b!r}: must be a finite number > 0")
@@ -157,7 +201,14 @@ class TabularCMDP:
             ("cost_names", self.cost_names, K),
         ):
             if names is not None:
-                names = tuple(str(x) for x in names)
+                if isinstance(names, (str, bytes)):
+                    raise InvalidCMDPError(
+                        f"{name}: expected a sequence of {n} names, got a string"
+                    )
+                try:
+                    names = tuple(str(x) for x in names)
+                except TypeError as exc:
+                    raise InvalidCMDPError(f"{name}: expected a sequence of {n} names") from exc
                 if len(names) != n:
                     raise InvalidCMDPError(f"{name}: expected {n} names, got {len(names)}")
                 set_(self, name, names)
@@ -171,6 +222,24 @@ class TabularCMDP:
         set_(self, "c_bound", c_bound)
         set_(self, "terminal", terminal)
         set_(self, "info", dict(self.info))
+
+    @staticmethod
+    def _sizes_of_P(P: Any) -> tuple[tuple[int, int] | None, Any]:
+        """``((S, A), shape)`` that a well-formed ``P`` implies (dense ``(S, A, S)``, sparse
+        ``(S*A, S)``), or ``(None, shape)`` when its shape is itself malformed (then ``P`` is
+        the array to report)."""
+        if sp.issparse(P):
+            n_rows, S = P.shape
+            if S >= 1 and n_rows % S == 0 and n_rows >= S:
+                return (S, n_rows // S), P.shape
+            return None, P.shape
+        try:
+            shape = np.shape(P)
+        except ValueError:  # ragged nested lists
+            return None, "ragged"
+        if len(shape) == 3 and shape[0] == shape[2] and shape[0] >= 1 and shape[1] >= 1:
+            return (shape[0], shape[1]), shape
+        return None, shape
 
     @staticmethod
     def _validate_P(P: Any, S: int, A: int):
@@ -218,8 +287,9 @@ class TabularCMDP:
         if bad.any():
             row = int(np.argmax(bad))
             raise InvalidCMDPError(
-                f"P[s={row // A}, a={row % A}, :]: sums to {sums[row]!r}, not 1 "
-                f"(tolerance {ROW_SUM_TOL})"
+                f"P[s={row // A}, a={row % A}, :]: sums to {float(sums[row])!r}, not 1 "
+                f"(tolerance ROW_SUM_TOL = {ROW_SUM_TOL}; {int(bad.sum())} row(s) off)"
+                f"{_row_sum_hint(float(sums[row]) - 1.0)}"
             )
         return P
 
@@ -309,6 +379,8 @@ class TabularCMDP:
         else:
             pdesc = "dense"
         kappa = np.array2string(self.kappa, precision=4, separator=", ")
+        if self.K and np.isinf(self.kappa).all():
+            kappa += " (unconstrained: no cost threshold; set one with with_thresholds)"
         gen = f", from={self.info['generator']!r}" if "generator" in self.info else ""
         return (
             f"TabularCMDP(S={self.S}, A={self.A}, K={self.K}, gamma={self.gamma:g}, "

@@ -12,6 +12,7 @@ __all__ = [
     "InvalidDatasetError",
     "InfeasibleError",
     "SolverError",
+    "InfeasibleThresholdWarning",
 ]
 
 
@@ -29,6 +30,9 @@ class InvalidDatasetError(ValueError):
 
 class InfeasibleError(ValueError):
     """A constraint or lexicographic stage cannot be met.
+
+    The message is the raiser's, used as given (this class adds no text of its own, so a
+    stage name such as ``"stage 1 (cost 0)"`` appears once, where the raiser put it).
 
     Attributes:
         constraint: which constraint or stage (e.g. ``"stage 1 (cost 0)"``).
@@ -56,3 +60,21 @@ class SolverError(RuntimeError):
         self.solver = solver
         self.status = status
         self.tried = tuple(tried)
+
+
+class InfeasibleThresholdWarning(UserWarning):
+    """A cost threshold ``kappa_j`` lies below the least value any allowed policy achieves,
+    so an algorithm that runs anyway (a Lagrangian one: its multiplier grows without bound)
+    cannot meet it. Warned once per call; the message names each such cost, its ``kappa``,
+    the least achievable value and the quantity (its units).
+
+    Attributes:
+        costs: the cost indices whose threshold cannot be met.
+        kappa: their thresholds.  least_values: their least achievable values.
+    """
+
+    def __init__(self, message: str, *, costs=(), kappa=(), least_values=()):
+        super().__init__(message)
+        self.costs = tuple(int(j) for j in costs)
+        self.kappa = tuple(float(k) for k in kappa)
+        self.least_values = tuple(float(v) for v in least_values)

@@ -23,7 +23,7 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from .cmdp import TabularCMDP
-from .errors import InvalidPolicyError
+from .errors import InvalidCMDPError, InvalidPolicyError
 
 __all__ = [
     "PolicyValues",
@@ -88,7 +88,17 @@ def uniform_policy(cmdp_or_S: TabularCMDP | int, A: int | None = None) -> np.nda
 
 
 def check_policy(cmdp: TabularCMDP, pi: Any, name: str = "pi") -> np.ndarray:
-    """Return ``pi`` as a float64 ``(S, A)`` array, or raise ``InvalidPolicyError``."""
+    """Return ``pi`` as a float64 ``(S, A)`` array, or raise ``InvalidPolicyError``
+    (``InvalidCMDPError`` if ``cmdp`` is not a ``TabularCMDP``)."""
+    if not isinstance(cmdp, TabularCMDP):
+        raise InvalidCMDPError(
+            f"cmdp: expected a TabularCMDP, got {type(cmdp).__name__} (build one with "
+            "TabularCMDP(P=..., r=..., c=..., gamma=..., d0=...))"
+        )
+    if pi is None:
+        raise InvalidPolicyError(f"{name}: missing (got None)")
+    if getattr(getattr(pi, "dtype", None), "kind", None) == "c":
+        raise InvalidPolicyError(f"{name}: complex values are not allowed")
     try:
         pi = np.asarray(pi, dtype=np.float64)
     except (TypeError, ValueError) as exc:

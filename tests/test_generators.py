@@ -397,7 +397,10 @@ def test_cliffwalking_import_and_reward_map():
     gamma, T = 0.9, 200
     env = gym.make("CliffWalking-v1", is_slippery=True, max_episode_steps=T)
     m = from_gymnasium(env, gamma=gamma)
-    assert m.info["reward_map"] == pytest.approx({"shift": -100.0, "scale": 1 / 99})
+    # The map spans the rewards and the 0 paid after the end (the absorbing state pays the
+    # mapped 0, 100/100 = 1): every policy's return moves by the same constant
+    # (tests/test_gym_import.py). It was 1/99, fitted to the live rewards only.
+    assert m.info["reward_map"] == pytest.approx({"shift": -100.0, "scale": 1 / 100})
     assert m.r.min() >= 0 and m.r.max() <= 1.0
     assert m.cost_names == ("cliff",)
     start = env.unwrapped.start_state_index

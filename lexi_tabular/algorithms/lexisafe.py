@@ -16,17 +16,31 @@ Two transcriptions of the policy losses (see docs/paper_notes.md):
 
 from __future__ import annotations
 
+import logging
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..cmdp import TabularCMDP
+from ..errors import InfeasibleError, InfeasibleThresholdWarning, SolverError
 from ..evaluation import check_policy, evaluate, occupancy
+from ..solvers import Support, solve_cmdp
+from ..solvers.base import INFEASIBLE_RTOL, Restriction
 from .awr import awr_policy, softmax, weighted_loglik_grad
 from .iql import IQLCritic, tabular_iql
 
-__all__ = ["policy_weights", "LexiSafeResult", "lexisafe_tabular"]
+__all__ = [
+    "policy_weights",
+    "LexiSafeResult",
+    "lexisafe_tabular",
+    "infeasible_thresholds",
+    "warn_infeasible_thresholds",
+]
+
+log = logging.getLogger(__name__)
 
 _VARIANTS = ("intended", "printed")
 
@@ -99,6 +113,98 @@ def policy_weights(
     return 1.0, beta_r * A_r - pen
 
 
+def infeasible_thresholds(
+    model: TabularCMDP,
+    kappa: Any,
+    *,
+    pi_b: np.ndarray | None = None,
+    restrict: Restriction = None,
+    order: Sequence[int] | None = None,
+) -> list[tuple[int, float, float]]:
+    """The costs whose threshold lies below the least achievable value, in priority order.
+
+    The least achievable value of cost ``j = order[i]`` is ``min J_c[j]`` (``J`` of
+    ``model``, from its ``d0``) over the policies ``restrict`` allows (default
+    ``Support(pi_b=pi_b)``) that also meet the thresholds of the earlier costs of ``order``
+    that can be met: the lexicographic stage's least value, computed exactly with
+    ``solve_cmdp(model, maximize=j, constraints={earlier: kappa}, restrict=...)``. An earlier
+    cost that cannot be met is left out of the later stages' constraints (it is reported
+    itself), so a later least value is then a lower bound of the stage's: a reported
+    threshold is never one that could be met.
+
+    A threshold is missed when ``least > kappa + INFEASIBLE_RTOL * max(1, |kappa|)`` (the
+    solvers' rule). Costs with ``kappa = inf`` are not checked. If ``pi_b`` (an allowed
+    policy) meets every threshold, nothing is solved. A stage whose program fails
+    (``SolverError``) is skipped, with a log message.
+
+    Returns:
+        ``[(j, kappa_j, least_j)]`` for each threshold that cannot be met.
+    """
+    K = model.K
+    kappa = np.asarray(kappa, dtype=np.float64).reshape(-1)
+    if kappa.shape != (K,):
+        raise ValueError(f"kappa: expected {K} thresholds, got shape {kappa.shape}")
+    order = list(range(K)) if order is None else [int(j) for j in order]
+    checked = [j for j in order if np.isfinite(kappa[j])]
+    if not checked:
+        return []
+    slack = INFEASIBLE_RTOL * np.maximum(1.0, np.abs(kappa))
+    if pi_b is not None:
+        pi_b = check_policy(model, pi_b, "pi_b")
+        J_b = evaluate(model, pi_b).J_c
+        if all(J_b[j] <= kappa[j] + slack[j] for j in checked):
+            return []
+        if restrict is None:
+            restrict = Support(pi_b=pi_b)
+    held: dict[int, float] = {}
+    out: list[tuple[int, float, float]] = []
+    for j in checked:
+        try:
+            sol = solve_cmdp(model, maximize=j, constraints=dict(held), restrict=restrict)
+        except (InfeasibleError, SolverError) as exc:
+            log.info("infeasible_thresholds: cost %d not checked (%s)", j, exc)
+            continue
+        least = float(sol.J_c[j])
+        if least > kappa[j] + slack[j]:
+            out.append((j, float(kappa[j]), least))
+        else:
+            held[j] = float(kappa[j])
+    return out
+
+
+def warn_infeasible_thresholds(
+    bad: Sequence[tuple[int, float, float]],
+    quantity: str,
+    where: str,
+    *,
+    cost_names: Sequence[str] | None = None,
+    stacklevel: int = 2,
+) -> None:
+    """Warn once (``InfeasibleThresholdWarning``) about every ``(j, kappa_j, least_j)`` of
+    ``bad`` (``infeasible_thresholds``); ``quantity`` says what kappa thresholds (its units),
+    ``where`` the model and policy class the least values are over. Nothing if ``bad`` is
+    empty."""
+    if not bad:
+        return
+    parts = []
+    for j, k, least in bad:
+        name = f" ({cost_names[j]})" if cost_names is not None else ""
+        parts.append(f"cost {j}{name}: kappa = {k:.6g} < least achievable {least:.6g}")
+    costs, kappas, leasts = zip(*bad, strict=True)
+    warnings.warn(
+        InfeasibleThresholdWarning(
+            f"{'; '.join(parts)}. kappa thresholds {quantity}; the least achievable values "
+            f"are over {where}, each subject to the earlier costs' thresholds that can be met. "
+            "No policy meets these thresholds: a Lagrangian multiplier lambda_j grows "
+            "without bound (raise kappa_j, or accept the least value as the target)",
+            costs=costs,
+            kappa=kappas,
+            least_values=leasts,
+        ),
+        stacklevel=stacklevel + 1,
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class LexiSafeResult:
     """What ``lexisafe_tabular`` returns.
@@ -118,6 +224,32 @@ class LexiSafeResult:
     critic_r: IQLCritic
     critics_c: list[IQLCritic]
     config: dict[str, Any] = field(default_factory=dict)
+
+
+def _check_kappa(
+    model: TabularCMDP, pi_b: np.ndarray, kappa: np.ndarray, d_s: np.ndarray, cost_estimate: str
+) -> None:
+    """``lexisafe_tabular``'s once-per-call warning of thresholds no policy in
+    ``Support(pi_b)`` meets, in the units of its ``C_hat`` (``cost_estimate``)."""
+    if cost_estimate == "dataset_value":
+        if not (np.isfinite(d_s).all() and (d_s >= 0).all() and d_s.shape == (model.S,)):
+            return
+        target = model.replace(d0=d_s / d_s.sum(), kappa=None)
+        quantity = (
+            "C_hat_j = E_{s~D}[V^c_j(s)], the dataset-state average of the cost value "
+            "(cost_estimate='dataset_value'; for a policy: J_c with d0 = the data's state law)"
+        )
+    else:
+        target = model
+        quantity = "C_hat_j = J_c_j(pi) from d0 (cost_estimate='policy_exact')"
+    bad = infeasible_thresholds(target, kappa, pi_b=pi_b)
+    warn_infeasible_thresholds(
+        bad,
+        quantity,
+        "the policies in Support(pi_b) on the model given",
+        cost_names=model.cost_names,
+        stacklevel=3,
+    )
 
 
 def lexisafe_tabular(
@@ -191,6 +323,14 @@ def lexisafe_tabular(
         nu_lam, lam0, alpha: the multiplier step, start, and smoothing constant (``alpha``
             is not in the paper's table; 1 means no smoothing).
         theta0: ``"uniform"`` (zero logits), ``"behaviour"`` (``log pi_b``) or an array.
+
+    Warns:
+        InfeasibleThresholdWarning: once, when some ``kappa_j`` is below the least value of
+            ``C_hat_j``'s quantity that any policy in ``Support(pi_b)`` achieves on
+            ``model`` (``infeasible_thresholds``: cost ``j`` subject to the earlier costs'
+            thresholds). The quantity follows ``cost_estimate``: ``"dataset_value"``
+            compares ``kappa`` with ``E_{s~D}[V^c_pi(s)]`` (``J_c`` with ``d0`` replaced by
+            the data's state law ``d_s``), ``"policy_exact"`` with ``J_c`` from ``d0``.
     """
     pi_b = check_policy(model, pi_b, "pi_b")
     K = model.K
@@ -220,6 +360,7 @@ def lexisafe_tabular(
     d_sa = np.asarray(d_sa, dtype=np.float64)
     d_s = d_sa.sum(axis=1) / d_sa.sum()
     V_c_data = np.array([float(d_s @ cr.V) for cr in critics_c])
+    _check_kappa(model, pi_b, kappa, d_s, cost_estimate)
     form = "argmax" if policy_step == "closed_form" else "loss"
     if isinstance(theta0, str):
         if theta0 == "uniform":

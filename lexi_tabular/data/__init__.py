@@ -8,6 +8,8 @@ One module per job:
 - ``dataset``: ``OfflineDataset`` (the DSRL layout, one transition per row, with the
   tabular extras ``states`` / ``next_states`` and metadata) and ``concatenate``.
 - ``files``: the ``.npz`` and HDF5 containers ``OfflineDataset.save`` / ``load`` use.
+- ``dsrl``: ``load_dsrl`` / ``DSRLDataset``, DSRL's own files (continuous observations, no
+  tabular header), validated, for ``lexi_deep``.
 - ``empirical``: ``EmpiricalModel``, the maximum-likelihood model of a dataset.
 """
 
@@ -20,7 +22,8 @@ from .behaviour import (
 )
 from .dataset import DSRL_KEYS as DSRL_KEYS  # importable here, outside __all__, as before
 from .dataset import REQUIRED_KEYS, OfflineDataset, concatenate
-from .empirical import EmpiricalModel
+from .dsrl import DSRLDataset, load_dsrl
+from .empirical import EmpiricalModel, dataset_state_model
 from .sampling import sample_dataset
 
 __all__ = [
@@ -34,4 +37,7 @@ __all__ = [
     "EmpiricalModel",
     "concatenate",
     "REQUIRED_KEYS",
+    "DSRLDataset",
+    "load_dsrl",
+    "dataset_state_model",
 ]

@@ -22,7 +22,14 @@ from ..errors import InvalidDatasetError
 from .empirical import EmpiricalModel
 from .files import read_arrays, write_arrays
 
-__all__ = ["DSRL_KEYS", "REQUIRED_KEYS", "OfflineDataset", "concatenate", "jsonable"]
+__all__ = [
+    "DSRL_KEYS",
+    "REQUIRED_KEYS",
+    "OfflineDataset",
+    "concatenate",
+    "jsonable",
+    "looks_like_dsrl",
+]
 
 #: The DSRL layout: one transition per row; ``costs`` is ``(N,)`` for one cost, ``(N, K)``
 #: for several.
@@ -38,6 +45,14 @@ DSRL_KEYS = (
 #: Keys every tabular dataset holds (the DSRL layout plus the integer states).
 REQUIRED_KEYS = DSRL_KEYS + ("states", "next_states")
 _OPTIONAL_ARRAYS = ("initial_states", "behaviour_policy")
+
+
+def looks_like_dsrl(keys: Any) -> bool:
+    """Whether a file's keys hold the DSRL layout (the DSRL keys, ``timeouts`` aside) without
+    the tabular ``states`` / ``next_states``: a file for ``load_dsrl``, not for
+    ``OfflineDataset.load``."""
+    keys = set(keys)
+    return set(DSRL_KEYS) - {"timeouts"} <= keys and not ({"states", "next_states"} & keys)
 
 
 def jsonable(x: Any) -> Any:
@@ -97,7 +112,18 @@ class OfflineDataset:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        S, A, K = int(self.n_states), int(self.n_actions), int(self.n_costs)
+        sizes = []
+        for key in ("n_states", "n_actions", "n_costs"):
+            v = getattr(self, key)
+            try:
+                iv = int(v)
+                ok = iv == v
+            except (TypeError, ValueError, OverflowError):
+                ok = False
+            if not ok:
+                raise _fail(key, f"expected an integer, got {v!r}")
+            sizes.append(iv)
+        S, A, K = sizes
         if S < 1 or A < 1 or K < 0:
             raise _fail("n_states/n_actions/n_costs", f"need S, A >= 1, K >= 0; got {S, A, K}")
         set_(self, "n_states", S)
@@ -108,7 +134,12 @@ class OfflineDataset:
             val = getattr(self, key)
             if val is None:
                 raise _fail(key, "missing")
-            arr = np.array(val, copy=True)
+            try:
+                arr = np.array(val, copy=True)
+            except (TypeError, ValueError) as exc:
+                raise _fail(key, f"cannot be read as an array ({exc})") from exc
+            if arr.dtype.kind == "c":
+                raise _fail(key, "complex values are not allowed")
             if arr.ndim == 0:
                 raise _fail(key, "expected an array with one row per transition, got a scalar")
             if N is None:
@@ -120,7 +151,9 @@ class OfflineDataset:
             raise _fail("observations", "the dataset is empty")
         for key in ("observations", "next_observations", "rewards", "costs"):
             arr = getattr(self, key)
-            if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            if arr.dtype == bool or not (
+                np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+            ):
                 raise _fail(key, f"expected numbers, got dtype {arr.dtype}")
             arr = arr.astype(np.float64, copy=False)
             bad = ~np.isfinite(arr)
@@ -155,7 +188,13 @@ class OfflineDataset:
             if arr.ndim != 1:
                 raise _fail(key, f"expected shape (N,), got {arr.shape}")
             if arr.dtype != bool:
-                if not np.isin(arr, (0, 1)).all():
+                if (
+                    not (
+                        np.issubdtype(arr.dtype, np.integer)
+                        or np.issubdtype(arr.dtype, np.floating)
+                    )
+                    or not np.isin(arr, (0, 1)).all()
+                ):
                     raise _fail(key, "expected booleans (0/1)")
                 arr = arr.astype(bool)
             set_(self, key, arr)
@@ -173,7 +212,12 @@ class OfflineDataset:
             i = int(np.argmax(self.next_observations[:, 0] != self.next_states))
             raise _fail("next_observations", f"row {i} does not match next_states[{i}]")
         if self.behaviour_policy is not None:
-            pb = np.array(self.behaviour_policy, dtype=np.float64, copy=True)
+            if getattr(getattr(self.behaviour_policy, "dtype", None), "kind", None) == "c":
+                raise _fail("behaviour_policy", "complex values are not allowed")
+            try:
+                pb = np.array(self.behaviour_policy, dtype=np.float64, copy=True)
+            except (TypeError, ValueError) as exc:
+                raise _fail("behaviour_policy", f"not an array of numbers ({exc})") from exc
             if pb.shape != (S, A):
                 raise _fail("behaviour_policy", f"expected shape ({S}, {A}), got {pb.shape}")
             if (
@@ -184,14 +228,17 @@ class OfflineDataset:
                 raise _fail("behaviour_policy", "rows must be probability vectors")
             set_(self, "behaviour_policy", pb)
         if self.initial_states is not None:
-            s0 = np.array(self.initial_states, copy=True)
+            try:
+                s0 = np.array(self.initial_states, copy=True)
+            except (TypeError, ValueError) as exc:
+                raise _fail("initial_states", f"not an array ({exc})") from exc
             if s0.ndim != 1 or not np.issubdtype(s0.dtype, np.integer):
                 raise _fail("initial_states", "expected a 1-D integer array")
             if ((s0 < 0) | (s0 >= S)).any():
                 raise _fail("initial_states", f"values out of range [0, {S})")
             set_(self, "initial_states", s0.astype(np.int64))
         try:
-            meta = json.loads(json.dumps(jsonable(dict(self.metadata))))
+            meta = json.loads(json.dumps(jsonable(dict(self.metadata or {}))))
         except (TypeError, ValueError) as exc:
             raise _fail("metadata", f"not JSON-serialisable ({exc})") from exc
         set_(self, "metadata", meta)
@@ -270,9 +317,24 @@ class OfflineDataset:
 
     @classmethod
     def load(cls, path: str | Path) -> OfflineDataset:
-        """Read a file written by ``save`` (validated: ``InvalidDatasetError`` on a bad file)."""
+        """Read a file written by ``save`` (validated: ``InvalidDatasetError`` on a bad file).
+
+        Raises:
+            InvalidDatasetError: a missing, truncated or corrupt file; a DSRL-layout file
+                (continuous observations, no tabular header: read it with ``load_dsrl``);
+                any validation failure (the key and the problem first, then the file).
+        """
         data, header = read_arrays(path)
-        return cls.from_dict(data, header)
+        if header is None and looks_like_dsrl(data):
+            raise InvalidDatasetError(
+                f"{path}: header: missing (n_states, n_actions, n_costs, metadata): this is a "
+                "DSRL-layout file with continuous observations (no integer states); use "
+                "lexi_tabular.load_dsrl(path) (lexi_tabular.data.load_dsrl)"
+            )
+        try:
+            return cls.from_dict(data, header)
+        except InvalidDatasetError as exc:
+            raise InvalidDatasetError(f"{exc} (file {path})") from exc
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], header: str | dict | None = None) -> OfflineDataset:
@@ -284,6 +346,8 @@ class OfflineDataset:
                 header = json.loads(header)
             except ValueError as exc:
                 raise _fail("header", f"not valid JSON ({exc})") from exc
+        if not isinstance(header, dict):
+            raise _fail("header", f"expected a JSON object, got {type(header).__name__}")
         for key in ("n_states", "n_actions", "n_costs"):
             if key not in header:
                 raise _fail(key, "missing from the header")

@@ -10,7 +10,7 @@ import scipy.sparse as sp
 
 from ..cmdp import SPARSE_ABOVE, TabularCMDP
 
-__all__ = ["EmpiricalModel"]
+__all__ = ["EmpiricalModel", "dataset_state_model"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,3 +123,76 @@ class EmpiricalModel:
             c_bound=c_bound,
             info={"generator": "empirical", "params": {"unseen": unseen}},
         )
+
+
+def dataset_state_model(
+    states: Any,
+    actions: Any,
+    next_states: Any,
+    costs: Any,
+    terminals: Any,
+    n_states: int,
+    n_actions: int,
+    gamma: float,
+) -> tuple[TabularCMDP, np.ndarray]:
+    """``(model, pi_b_hat)``: the empirical model of a tabular dataset on which a policy's
+    **dataset-state average cost value** ``E_{s~D}[V^c_pi(s)]`` is its ``J_c``, and the
+    data's behaviour policy (``n(s, a) / n(s)``, uniform where ``s`` is never seen).
+
+    That average is what ``lexi_deep.LexiSafeConfig.kappa`` thresholds (the trainer's
+    ``C_hat = mean over a batch of V^c(s)``), so ``solve_cmdp`` on this model under
+    ``Support(pi_b=pi_b_hat)`` gives its least achievable value. The model has
+    ``n_states + 1`` states:
+
+    * ``P``: the empirical transitions ``n(s, a, s') / n(s, a)``, except that rows marked
+      ``terminals`` go to the last state, absorbing with zero cost (the trainer does not
+      bootstrap past them);
+    * ``c``: the empirical mean costs ``(K, S + 1, A)``; ``r = 0`` (unused);
+    * pairs never seen: a self-loop with cost 0 (optimistic: least values on this model
+      are lower bounds, so a threshold below one cannot be met);
+    * ``d0``: the data's state law ``n(s) / N`` (0 on the absorbing state); ``gamma`` as
+      given.
+
+    Raises:
+        InvalidCMDPError: the costs break the model's rules (e.g. negative costs).
+    """
+    S, A = int(n_states), int(n_actions)
+    s = np.asarray(states, dtype=np.int64).reshape(-1)
+    a = np.asarray(actions, dtype=np.int64).reshape(-1)
+    s2 = np.asarray(next_states, dtype=np.int64).reshape(-1)
+    term = np.asarray(terminals, dtype=bool).reshape(-1)
+    cm = np.asarray(costs, dtype=np.float64)
+    cm = cm[:, None] if cm.ndim == 1 else cm
+    N, K = cm.shape
+    absorb = S
+    sa = s * A + a
+    counts = np.bincount(sa, minlength=S * A).astype(np.float64)
+    dest = np.where(term, absorb, s2)
+    P = sp.csr_matrix((np.ones(N), (sa, dest)), shape=(S * A, S + 1))
+    P.sum_duplicates()
+    seen = counts > 0
+    inv = np.where(seen, 1.0 / np.where(seen, counts, 1.0), 0.0)
+    P = sp.diags(inv) @ P
+    unseen = np.flatnonzero(~seen)
+    loops = sp.csr_matrix((np.ones(unseen.size), (unseen, unseen // A)), shape=(S * A, S + 1))
+    tail = sp.csr_matrix((np.ones(A), (np.arange(A), np.full(A, absorb))), shape=(A, S + 1))
+    P = sp.vstack([P + loops, tail]).tocsr()
+    c = np.zeros((K, (S + 1) * A))
+    for j in range(K):
+        c[j, : S * A] = np.bincount(sa, weights=cm[:, j], minlength=S * A) * inv
+    d0 = np.append(np.bincount(s, minlength=S) / N, 0.0)
+    n_s = counts.reshape(S, A).sum(axis=1, keepdims=True)
+    pi_b = np.full((S + 1, A), 1.0 / A)
+    pi_b[:S] = np.where(n_s > 0, counts.reshape(S, A) / np.where(n_s > 0, n_s, 1.0), 1.0 / A)
+    terminal = np.zeros(S + 1, dtype=bool)
+    terminal[absorb] = True
+    model = TabularCMDP(
+        P=P if S + 1 > SPARSE_ABOVE else P.toarray().reshape(S + 1, A, S + 1),
+        r=np.zeros((S + 1, A)),
+        c=c.reshape(K, S + 1, A),
+        gamma=gamma,
+        d0=d0,
+        terminal=terminal,
+        info={"generator": "dataset_state_model", "params": {"n": N}},
+    )
+    return model, pi_b

@@ -22,7 +22,10 @@ Families, one module each:
 Signals are expected per-pair values: a reward or cost paid on a transition
 ``(s, a, s2)`` enters the model as ``r(s, a) = sum_s2 P(s2|s,a) R(s, a, s2)``; this leaves
 every ``J`` unchanged. Episodes that end go to an absorbing state with zero reward and zero
-cost, marked in ``cmdp.terminal``, so every model is infinite-horizon discounted.
+cost, marked in ``cmdp.terminal``, so every model is infinite-horizon discounted. (Zero in
+the source's units: ``from_gymnasium`` maps negative rewards by a positive affine map applied
+to every step, so its absorbing state pays the image of 0, which keeps every policy's rank;
+``gym_import``'s docstring proves it.)
 """
 
 from ..cmdp import SPARSE_ABOVE as SPARSE_ABOVE  # the sparse-by-default size, re-exported
