@@ -556,7 +556,7 @@ def test_direct_clarabel_agrees_with_cvxpy_and_highs():
     m, pi_b = kl_model()
     kap = np.array([0.97 * evaluate(m, pi_b).J_c[0]])
     for eps, cons in ((0.02, [np.inf]), (0.1, kap)):
-        a = solve_cmdp(m, constraints=cons, restrict=KLBall(pi_b, eps))
+        a = solve_cmdp(m, constraints=cons, restrict=KLBall(pi_b, eps), solver="CLARABEL")
         b = solve_cmdp(m, constraints=cons, restrict=KLBall(pi_b, eps), solver="CVXPY:CLARABEL")
         assert a.solver == "CLARABEL" and b.solver == "CVXPY:CLARABEL"
         assert close(a.objective, b.objective, 1.0, 1e-8)

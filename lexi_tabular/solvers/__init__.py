@@ -29,8 +29,12 @@ discounted returns):
                                               <= eps_kl,
 
     jointly convex in ``d`` (a sum of relative entropies of ``d`` against the linear map
-    ``d_s pi_b``), solved as an exponential-cone program (Clarabel). It implies
-    ``Support(pi_b)``.
+    ``d_s pi_b``). It implies ``Support(pi_b)``. By default it is solved through its
+    Lagrangian dual (:mod:`.kl_dual`: Newton on the multipliers ``eta`` (KL) and ``lambda``
+    (costs), each inner problem a KL-regularised MDP at temperature ``eta (1 - gamma)``
+    solved exactly by soft policy iteration; duality gap within ``KL_DUAL_RTOL = 1e-9`` of
+    the value scale), with the exponential-cone program (Clarabel, ``solver="CLARABEL"``)
+    as its fallback.
 
 **How KLBall differs from the paper.** definition_1 / definition_3 / eq_2 bound
 ``E_{s ~ D}[KL(pi(.|s) || pi_b(.|s))]``: the per-state KL is weighted by the *dataset's*
@@ -50,11 +54,14 @@ optimum, a lower bound on the true maximum, not a certificate).
 (``scipy.optimize.linprog``, interior point with crossover, presolve off), on sparse
 matrices built once and vectorised; there is no cvxpy in that path. The fallback (and
 ``solver="CLARABEL"``) is Clarabel's own Python API on the same sparse matrices (CSC),
-tolerances 1e-10. The KL program goes to Clarabel's API directly as well (one exponential
+tolerances 1e-10. A ``KLBall`` goes to the KL dual (:mod:`.kl_dual`), for ``solve_cmdp``
+and for every stage of ``solve_lexicographic``; with ``solver="CLARABEL"`` (or a prebuilt
+``OccupancyProgram``) to the cone program, Clarabel's API directly (one exponential
 cone per allowed pair), with Clarabel through cvxpy (``"CVXPY:CLARABEL"``) as its fallback;
 ``solver="SCS"`` (through cvxpy) misses 1e-6 at its defaults, so its answers carry an
 "inaccurate" warning. ``backend="decomposition"`` (:mod:`.decomposition`): column
-generation over deterministic policies, for large models with ``Support`` restrictions.
+generation over deterministic policies, for large models with ``Support`` restrictions
+(stabilised pricing, warm-started Krylov solves: :mod:`.decomposition`).
 benchmarks/README.md has the measured speeds of each.
 
 **Statuses** (:mod:`.statuses`, one table per solver): optimal -> a result; infeasible ->
@@ -73,15 +80,17 @@ occupancy, so their actions do not change any return) get the behaviour policy o
 restriction, restricted to its allowed actions and renormalised, or, without a behaviour
 policy, the uniform policy over the allowed actions (over all actions if none is allowed).
 
-**Layout.** Imports run one way: :mod:`.base` (restrictions, results, tolerances, shared
-checks) <- :mod:`.statuses` <- :mod:`.program` and :mod:`.decomposition` (the two
-backends) <- :mod:`.lexicographic` (the one stage loop) <- :mod:`.constrained`
-(``solve_cmdp``) <- :mod:`.kl_local`.
+**Layout.** Imports run one way: :mod:`.linear` (warm-started policy-evaluation solves)
+and :mod:`.base` (restrictions, results, tolerances, shared checks) <- :mod:`.statuses` <-
+:mod:`.program` and :mod:`.decomposition` (the two backends) <- :mod:`.kl_dual` (the KL
+dual, which falls back to the program) <- :mod:`.lexicographic` (the one stage loop) <-
+:mod:`.constrained` (``solve_cmdp``) <- :mod:`.kl_local`.
 """
 
 from .base import (
     BACKENDS,
     HOLD_RTOL,
+    KL_DUAL_RTOL,
     UNVISITED_RTOL,
     VERIFY_RTOL,
     Duals,
@@ -97,6 +106,7 @@ from .base import (
 )
 from .constrained import solve_cmdp
 from .decomposition import ColumnPool
+from .kl_dual import solve_kl_dual
 from .kl_local import solve_kl_dataset_weighted
 from .lexicographic import solve_lexicographic
 from .program import OccupancyProgram
@@ -115,10 +125,12 @@ __all__ = [
     "solve_cmdp",
     "solve_lexicographic",
     "solve_kl_dataset_weighted",
+    "solve_kl_dual",
     "occupancy_kl",
     "policy_from_occupancy",
     "BACKENDS",
     "VERIFY_RTOL",
     "UNVISITED_RTOL",
     "HOLD_RTOL",
+    "KL_DUAL_RTOL",
 ]

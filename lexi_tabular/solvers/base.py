@@ -27,6 +27,8 @@ __all__ = [
     "CLARABEL_TOL",
     "FACE_RTOL",
     "KL_STAGE_RTOL",
+    "KL_DUAL_RTOL",
+    "KL_DUAL_KL_RTOL",
     "HOLD_RTOL",
     "INFEASIBLE_RTOL",
     "BINDING_RTOL",
@@ -65,6 +67,12 @@ FACE_RTOL = 1e-9
 #: A relaxed lexicographic stage of a KL (conic) program is held at its optimum plus this
 #: (relative to ``c_max / (1 - gamma)``): conic solvers give no vertex, so no exact face.
 KL_STAGE_RTOL = 1e-7
+#: The KL dual (:mod:`.kl_dual`) stops when its duality-gap bound is within this fraction
+#: of the value scale ``max|f| / (1 - gamma)`` and its policy meets every cost threshold
+#: to this fraction of ``c_max / (1 - gamma)`` (the KL budget to ``KL_DUAL_KL_RTOL``).
+KL_DUAL_RTOL = 1e-9
+#: ... and its policy's occupancy KL exceeds ``eps_kl`` by at most this fraction of it.
+KL_DUAL_KL_RTOL = 1e-7
 #: Column generation holds a relaxed stage at ``optimum + HOLD_RTOL * c_max / (1 - gamma)``.
 HOLD_RTOL = 1e-12
 #: A least achievable cost above ``kappa + INFEASIBLE_RTOL * max(1, |kappa|)`` is infeasible.
@@ -208,8 +216,11 @@ class Solution:
         solver: the solver that produced it.  tried: solvers tried, in order.
         solve_time: seconds of solver time (build excluded).
         info: backend details; column generation records ``columns`` (in the optimal
-            mixture), ``pool`` (columns found) and ``rounds`` (pricing rounds), and a
-            lexicographic final solution also ``rounds_total``.
+            mixture), ``pool`` (columns found), ``rounds`` (pricing rounds) and
+            ``smoothed_rounds`` (those priced at stabilised duals), and a lexicographic
+            final solution also ``rounds_total``; the KL dual records its gap bound,
+            ``eta``, the temperature, the Newton and soft policy iterations and
+            ``kl_slack``.
     """
 
     policy: np.ndarray

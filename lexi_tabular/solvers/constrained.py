@@ -6,8 +6,9 @@ from __future__ import annotations
 from typing import Any
 
 from ..cmdp import TabularCMDP
-from .base import Restriction, Solution, choose_backend, parse_constraints
+from .base import KLBall, Restriction, Solution, choose_backend, parse_constraints
 from .decomposition import solve_cmdp_decomposition
+from .kl_dual import KL_DUAL, solve_kl_dual
 from .program import OccupancyProgram, solve_lp
 
 __all__ = ["solve_cmdp"]
@@ -32,14 +33,18 @@ def solve_cmdp(
         constraints: ``None`` (the model's ``kappa``), a mapping ``{j: kappa_j}``, or a
             ``(K,)`` array; ``inf`` thresholds are no constraint.
         restrict: ``None``, :class:`Support` or :class:`KLBall`.
-        solver: ``"HIGHS"`` (LP default) or ``"CLARABEL"``; for KL programs ``"CLARABEL"``
-            (default) or ``"SCS"``. The other one is the fallback.
+        solver: ``"HIGHS"`` (LP default) or ``"CLARABEL"``. For a ``KLBall``: ``None`` or
+            ``"KL dual"`` (the default: the Lagrangian dual, :mod:`.kl_dual`, with the
+            Clarabel cone program as its fallback), or the cone program itself,
+            ``"CLARABEL"``, ``"CVXPY:CLARABEL"`` or ``"SCS"``. The LP solvers fall back to
+            the other one.
         backend: ``"auto"`` (:func:`~.base.choose_backend`: column generation for large
             sparse models, else the LP; logged), ``"lp"`` (the occupancy program,
             :mod:`.program`) or ``"decomposition"`` (column generation over deterministic
             policies, :mod:`.decomposition`).
         program: a prebuilt :class:`OccupancyProgram` for ``cmdp`` and ``restrict`` (sweeps;
-            its restriction is used), or for ``backend="decomposition"`` a
+            its restriction is used; a KL program given here is solved as the cone program),
+            or for ``backend="decomposition"`` a
             :class:`~.decomposition.ColumnPool` whose columns are reused.
 
     Raises:
@@ -52,6 +57,11 @@ def solve_cmdp(
         return solve_cmdp_decomposition(
             cmdp, maximize=maximize, constraints=cons, restrict=restrict, pool=program
         )
+    kl_dual = solver is None or solver.upper() == KL_DUAL.upper()
+    if program is None and isinstance(restrict, KLBall) and kl_dual:
+        return solve_kl_dual(cmdp, restrict, maximize=maximize, constraints=cons)
+    if solver is not None and solver.upper() == KL_DUAL.upper():
+        raise ValueError(f"solver={KL_DUAL!r} needs restrict=KLBall(...) and no program")
     prog = program if program is not None else OccupancyProgram(cmdp, restrict, warm_start=False)
     if prog.cmdp is not cmdp:
         raise ValueError("program: built for another model")

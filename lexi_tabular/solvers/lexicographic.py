@@ -12,6 +12,14 @@ stages, by the backend's own device:
   zero, earlier constraints with a positive multiplier made tight; exact by complementary
   slackness). A KL (conic) program has no vertex, so there the stage is held at
   ``optimum + KL_STAGE_RTOL * c_max / (1 - gamma)``.
+* :class:`KLDualStages` (a ``KLBall`` with no named ``solver``: the KL dual of
+  :mod:`.kl_dual` for every stage): a relaxed stage is held at the same
+  ``optimum + KL_STAGE_RTOL * c_max / (1 - gamma)`` as on the cone program. That hold is a
+  thin slab: the later stages' multipliers reach 10^3-10^4 and their gap bounds are
+  dominated by the rounding floor (up to ~1e-5 absolute on garnets with S = 15), so those
+  solutions carry ``optimal_inaccurate`` and a warning; the cone program is no better
+  there (it reported 4 of 6 fully relaxed K = 3 garnets infeasible where the dual
+  finished). ``solver="CLARABEL"`` keeps the cone program (:class:`FaceStages`).
 * :class:`HeldRowStages` (column generation, ``backend="decomposition"``): one column pool
   serves every stage, and a relaxed stage adds the master row
   ``sum_k w_k J_c_j(pi_k) <= optimum_j + HOLD_RTOL * c_max / (1 - gamma)``. Since the master
@@ -55,12 +63,15 @@ from .base import (
     warn_status,
 )
 from .decomposition import ColumnPool
+from .kl_dual import KL_DUAL, solve_kl_dual
 from .program import OccupancyProgram, ProgramInfeasible
 
 __all__ = [
     "StageBackend",
     "FaceStages",
     "HeldRowStages",
+    "KLDualStages",
+    "kl_stage_threshold",
     "run_stages",
     "solve_lexicographic",
 ]
@@ -148,8 +159,7 @@ class FaceStages:
                 self.ub_rhs.append(kj)
             return kj, False
         if slack > 0 or self.is_kl:
-            kl_pad = KL_STAGE_RTOL * max(self.cmdp.c_max, 1e-12) / (1 - self.cmdp.gamma)
-            threshold = optimum + (slack if slack > 0 else kl_pad)
+            threshold = kl_stage_threshold(self.cmdp, optimum, slack)
             self.ub_idx.append(j)
             self.ub_rhs.append(threshold)
             return threshold, False
@@ -177,15 +187,73 @@ class FaceStages:
         )
 
 
+def kl_stage_threshold(cmdp: TabularCMDP, optimum: float, slack: float) -> float:
+    """Where a relaxed stage of a KL program is held: ``optimum + slack``, or with no slack
+    ``optimum + KL_STAGE_RTOL * c_max / (1 - gamma)`` (no vertex, so no exact face)."""
+    pad = KL_STAGE_RTOL * max(cmdp.c_max, 1e-12) / (1 - cmdp.gamma)
+    return optimum + (slack if slack > 0 else pad)
+
+
+class KLDualStages:
+    """The KL dual (:mod:`.kl_dual`) as a stage backend for a ``KLBall``: each stage is the
+    dual of its own signal under the earlier stages' rows; a relaxed stage is held at
+    :func:`kl_stage_threshold`, as on the cone program."""
+
+    def __init__(self, cmdp: TabularCMDP, ball: KLBall):
+        self.cmdp = cmdp
+        self.ball = ball
+        self.rows: dict[int, float] = {}
+
+    def _solve(self, maximize: Any, failure: str) -> Solution:
+        try:
+            return solve_kl_dual(self.cmdp, self.ball, maximize=maximize, constraints=self.rows)
+        except InfeasibleError:
+            raise SolverError(failure, solver=KL_DUAL) from None
+
+    def minimise(self, pos: int, j: int) -> tuple[Solution, np.ndarray]:
+        sol = self._solve(
+            j,
+            f"stage {pos + 1} (cost {j}) was reported infeasible although "
+            "the earlier stages were feasible",
+        )
+        return sol, -np.clip(sol.duals.cost[list(self.rows)], 0.0, None)
+
+    def hold(
+        self, j: int, kj: float, optimum: float, relaxed: bool, slack: float
+    ) -> tuple[float, bool]:
+        threshold = kl_stage_threshold(self.cmdp, optimum, slack) if relaxed else kj
+        if np.isfinite(threshold):
+            self.rows[j] = threshold
+        return threshold, False
+
+    def final(self) -> Solution:
+        return self._solve(
+            "reward",
+            "the final stage was reported infeasible although every cost stage was feasible",
+        )
+
+
 class HeldRowStages:
     """Column generation as a stage backend: relaxed stages are held by a master row at
     ``optimum + HOLD_RTOL * c_max / (1 - gamma)`` (module doc)."""
 
     def __init__(
-        self, cmdp: TabularCMDP, restrict: Restriction, *, tol: float = 1e-10, max_rounds: int = 500
+        self,
+        cmdp: TabularCMDP,
+        restrict: Restriction,
+        *,
+        tol: float = 1e-10,
+        max_rounds: int = 500,
+        pool: ColumnPool | None = None,
     ):
+        """``pool``: a :class:`ColumnPool` of ``cmdp`` to use (its own restriction and
+        options, e.g. ``smoothing``), else a new one with ``tol`` and ``max_rounds``."""
+        if pool is not None and pool.cmdp is not cmdp:
+            raise ValueError("pool: built for another model")
         self.cmdp = cmdp
-        self.pool = ColumnPool(cmdp, restrict, tol=tol, max_rounds=max_rounds)
+        self.pool = (
+            pool if pool is not None else ColumnPool(cmdp, restrict, tol=tol, max_rounds=max_rounds)
+        )
         self.rows: list[tuple[int, float]] = []
 
     def _solve(self, maximize: Any) -> tuple[Solution, dict[str, Any]]:
@@ -218,7 +286,8 @@ def stage_status(
     ``J_c[j]`` exceeds ``kappa_j``, :func:`~.base.exceeds`), and its name; raises
     ``InfeasibleError`` with that least value when ``on_infeasible="raise"``."""
     relaxed = exceeds(optimum, kj)
-    name = f"stage {pos + 1} (cost {j}, {cmdp.cost_name(j)})"
+    named = f", {cmdp.cost_names[j]}" if cmdp.cost_names is not None else ""
+    name = f"stage {pos + 1} (cost {j}{named})"
     if relaxed and on_infeasible == "raise":
         raise InfeasibleError(
             f"{name}: J_c[{j}] <= {kj!r} cannot be met over the earlier stages' "
@@ -301,7 +370,9 @@ def solve_lexicographic(
             thresholded-lexicographic relaxation, J units).
         on_infeasible: ``"raise"`` (``InfeasibleError`` naming the stage and its least
             achievable value) or ``"relax"``.
-        solver: the LP / cone solver (``solve_cmdp``), for ``backend="lp"``.
+        solver: the LP / cone solver (``solve_cmdp``), for ``backend="lp"``; with a
+            ``KLBall`` and no solver, every stage goes to the KL dual
+            (:class:`KLDualStages`), with ``"CLARABEL"`` to the cone program.
         backend: ``"auto"`` (:func:`~.base.choose_backend`; logged), ``"lp"`` (the
             occupancy program, :class:`FaceStages`) or ``"decomposition"`` (column
             generation, for large models; ``Support`` restrictions only;
@@ -322,6 +393,8 @@ def solve_lexicographic(
         raise ValueError(f"kappa: expected {cmdp.K} thresholds (not NaN), got {kap}")
     if choose_backend(backend, cmdp, restrict, solver=solver) == "decomposition":
         stages: StageBackend = HeldRowStages(cmdp, restrict)
+    elif isinstance(restrict, KLBall) and (solver is None or solver.upper() == KL_DUAL.upper()):
+        stages = KLDualStages(cmdp, restrict)
     else:
         stages = FaceStages(cmdp, restrict, solver)
     return run_stages(cmdp, stages, order, kap, slack, on_infeasible)
