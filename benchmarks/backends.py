@@ -75,7 +75,20 @@ def main() -> None:
         default="auto",
         help="how P is held: sparse above S = 2000 (auto, as benchmarks/solvers.py), or always",
     )
+    ap.add_argument(
+        "--default-only",
+        action="store_true",
+        help="time only the default call (backend='auto'), e.g. the S = 10000, A = 10 check",
+    )
     args = ap.parse_args()
+    if args.default_only:
+        for S in args.sizes:
+            for A in args.actions:
+                for problem in args.problems:
+                    t, j = measure(S, A, problem, "auto", args.timeout)
+                    shown = f"{t:.2f} s" if t is not None else ">timeout"
+                    print(f"S = {S}, A = {A}, {problem}, default backend: {shown}, J_r = {j}")
+        return
     sparse = {"auto": None, "sparse": True, "dense": False}[args.storage]
     print(f"P held: {args.storage}")
     print(
