@@ -184,7 +184,7 @@ def test_lexisafe_with_unsafe_behaviour_reports_its_J_c_trajectory(model, behavi
     J_b = evaluate(model, behaviour).J_c[0]
     kappa = [0.8 * J_b]
     res = lexisafe_tabular(
-        model, behaviour, kappa, n_iter=200, nu_lam=0.5, cost_estimate="policy_exact"
+        model, behaviour, kappa, n_iter=200, lambda_lr=0.5, cost_estimate="policy_exact"
     )
     h = res.history
     print(f"\nJ_c(pi_b) = {J_b:.4f}, kappa = {kappa[0]:.4f}")
@@ -195,7 +195,7 @@ def test_lexisafe_with_unsafe_behaviour_reports_its_J_c_trajectory(model, behavi
     assert np.allclose(res.policy[:, 2], 0.0)  # never leaves the behaviour support
     # The paper's batch estimate E_{s~D}[V^c_IQL(s)] does not depend on the policy, so the
     # multiplier's update is open-loop: C_hat is constant and lam grows linearly.
-    paper = lexisafe_tabular(model, behaviour, kappa, n_iter=50, nu_lam=0.5)
+    paper = lexisafe_tabular(model, behaviour, kappa, n_iter=50, lambda_lr=0.5)
     assert np.ptp(paper.history["C_hat"]) == 0.0
     d_s = occupancy(model, behaviour).sum(1)
     assert paper.history["C_hat"][0, 0] == pytest.approx(d_s @ paper.critics_c[0].V)
@@ -206,7 +206,13 @@ def test_lexisafe_with_unsafe_behaviour_reports_its_J_c_trajectory(model, behavi
 
 
 def test_lexisafe_gradient_steps_follow_the_schedule(model, behaviour):
-    kw = dict(n_iter=300, nu_lam=0.5, cost_estimate="policy_exact", lr_c=2.0, lr_r=2.0)
+    kw = dict(
+        n_iter=300,
+        lambda_lr=0.5,
+        cost_estimate="policy_exact",
+        actor_step_cost=2.0,
+        actor_step_reward=2.0,
+    )
     J_b = evaluate(model, behaviour).J_c[0]
     res = lexisafe_tabular(model, behaviour, [0.8 * J_b], policy_step="gradient", **kw)
     assert res.history["J_c"][-1, 0] < J_b
@@ -225,7 +231,7 @@ def test_lexisafe_gradient_steps_follow_the_schedule(model, behaviour):
     )
     assert printed.history["J_c"][-1, 0] > J_b > res.history["J_c"][-1, 0]
     # With lam fixed at 0 the printed schedule keeps more mass off the data's support.
-    kw0 = dict(kw, nu_lam=0.0)
+    kw0 = dict(kw, lambda_lr=0.0)
     p0 = lexisafe_tabular(
         model, behaviour, [0.8 * J_b], policy_step="gradient", variant="printed", **kw0
     )
@@ -240,7 +246,7 @@ def test_lexisafe_mc_smoothing_and_two_costs():
     pb = np.full((10, 3), 1 / 3)
     J = evaluate(m, pb).J_c
     res = lexisafe_tabular(
-        m, pb, 0.9 * J, n_iter=40, alpha=0.3, nu_lam=0.3, cost_estimate="policy_exact"
+        m, pb, 0.9 * J, n_iter=40, alpha=0.3, lambda_lr=0.3, cost_estimate="policy_exact"
     )
     h = res.history
     assert res.config["algorithm"] == "MC" and h["lam"].shape == (40, 2)
@@ -277,12 +283,12 @@ def test_lexisafe_vs_support_restricted_lexicographic_optimum(model, behaviour, 
         behaviour,
         kappa,
         n_iter=400,
-        nu_lam=0.2 * beta,
+        lambda_lr=0.2 * beta,
         cost_estimate="policy_exact",
         beta_r=beta,
         beta_c=beta,
-        xi=0.999,
-        xi_c=0.001,
+        xi_reward=0.999,
+        xi_cost=0.001,
     )
     J_r = res.history["J_r"][-50:].mean()
     J_c = res.history["J_c"][-50:, 0].mean()

@@ -88,8 +88,8 @@ def run_pair(S: int, K: int, critic_steps: int, T: int, phase_steps: int, schedu
     nu_lam = LAM_FINAL / (T * MARGINS[0])
     alpha = 1.0 if K == 1 else 0.1
     tab = lexisafe_tabular(
-        model, pib, kappa, true_model=cmdp, d_sa=d_sa, n_iter=T, nu_lam=nu_lam,
-        alpha=alpha, xi=XI, xi_c=XI, beta_r=1.0, beta_c=1.0, variant="intended",
+        model, pib, kappa, true_model=cmdp, d_sa=d_sa, n_iter=T, lambda_lr=nu_lam,
+        alpha=alpha, xi_reward=XI, xi_cost=XI, beta_r=1.0, beta_c=1.0, variant="intended",
         policy_step="closed_form",
     )  # fmt: skip
     cfg = LexiSafeConfig(
@@ -107,7 +107,9 @@ def run_pair(S: int, K: int, critic_steps: int, T: int, phase_steps: int, schedu
     deep = evaluate_tabular(tr, cmdp)
     scale = cmdp.r_bound / (1 - GAMMA) if np.isfinite(cmdp.r_bound) else 1 / (1 - GAMMA)
     tab_J_r, tab_J_c = float(tab.history["J_r"][-1]), tab.history["J_c"][-1]
-    unconstrained = evaluate(cmdp, lexisafe_tabular(model, pib, kappa, n_iter=1, nu_lam=0).policy)
+    unconstrained = evaluate(
+        cmdp, lexisafe_tabular(model, pib, kappa, n_iter=1, lambda_lr=0).policy
+    )
     # the nearest tabular object to the interleaved deep schedule (see module docstring)
     Ac = np.stack([c.A for c in tab.critics_c])
     m = sum(np.exp(policy_weights("cost", A_c=Ac, j=j)[1]) for j in range(K))

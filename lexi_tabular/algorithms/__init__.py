@@ -33,10 +33,11 @@ from .corrected import (
     soft_best_response,
 )
 from .iql import IQLCritic, expectile, expectile_loss, expectile_weights, tabular_iql
-from .lexisafe import LexiSafeResult, lexisafe_tabular, policy_weights
+from .lexisafe import LexiSafeResult, TabularLexiSafeConfig, lexisafe_tabular, policy_weights
 
 __all__ = [
     "lexisafe_corrected_tabular",
+    "TabularLexiSafeConfig",
     "CorrectedLexiSafeResult",
     "CorrectedStage",
     "default_beta_schedule",

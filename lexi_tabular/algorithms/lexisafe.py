@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ from .iql import IQLCritic, tabular_iql
 
 __all__ = [
     "policy_weights",
+    "TabularLexiSafeConfig",
     "LexiSafeResult",
     "lexisafe_tabular",
     "infeasible_thresholds",
@@ -252,28 +253,94 @@ def _check_kappa(
     )
 
 
+@dataclass(frozen=True)
+class TabularLexiSafeConfig:
+    """Hyperparameters of ``lexisafe_tabular``. A field that ``lexi_deep.LexiSafeConfig`` also
+    has carries that config's name and default (the paper's table, ``table:hyper_params``,
+    where it gives one); the others belong to the exact tabular steps."""
+
+    xi_reward: float = 0.7
+    """Expectile of the reward critic, eq_4 (paper: 0.7)."""
+    xi_cost: float = 0.7
+    """Expectile of every cost critic, eq_6 (paper: 0.7)."""
+    beta_r: float = 1.0
+    """Inverse temperature of the reward phase (paper: 1)."""
+    beta_c: Any = 1.0
+    """Inverse temperature of the cost phases, one value or one per cost (paper: 1)."""
+    lambda_lr: float = 1e-4
+    """Step ``nu_lambda`` of the projected multiplier update (paper: 1e-4)."""
+    lambda_init: Any = 0.0
+    """Initial multiplier(s) ``lambda_j >= 0``."""
+    alpha: float = 0.1
+    """Smoothing of the cost estimate (``alg:lexisafe_multi_single_theta_clean L10``); 1 = no
+    smoothing (``alg:algorithm``'s raw estimate). Not in the paper's table."""
+    variant: str = "intended"
+    """Policy-loss transcription: ``"intended"`` or ``"printed"`` (``policy_weights``)."""
+    cost_estimate: str = "dataset_value"
+    """``"dataset_value"`` (the paper's ``E_{s~D}[V^c]``) or ``"policy_exact"`` (closed loop)."""
+    policy_step: str = "closed_form"
+    """``"closed_form"`` (each phase's argmax) or ``"gradient"`` (exact steps on logits)."""
+    algorithm: str | None = None
+    """``"SC"`` (K = 1) or ``"MC"``; None: SC for one cost, else MC."""
+    n_iter: int = 100
+    """Iterations (gradient steps of the paper's loop)."""
+    actor_step_cost: float = 1.0
+    """Gradient step ``nu_c`` of the cost phases on tabular logits (``policy_step="gradient"``)."""
+    actor_step_reward: float = 1.0
+    """Gradient step ``nu_r`` of the reward phase on tabular logits."""
+    theta0: Any = "uniform"
+    """Initial logits: ``"uniform"``, ``"behaviour"`` (``log pi_b``) or an ``(S, A)`` array."""
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.xi_reward < 1.0 and 0.0 < self.xi_cost < 1.0):
+            raise ValueError(
+                f"xi_reward = {self.xi_reward}, xi_cost = {self.xi_cost}: must lie in (0, 1)"
+            )
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ValueError(f"alpha = {self.alpha}: must lie in [0, 1]")
+        if not (np.isfinite(self.lambda_lr) and self.lambda_lr >= 0):
+            raise ValueError(f"lambda_lr = {self.lambda_lr}: must be finite and >= 0")
+        if self.variant not in _VARIANTS:
+            raise ValueError(f"variant = {self.variant!r}: expected one of {_VARIANTS}")
+        if self.policy_step not in ("closed_form", "gradient"):
+            raise ValueError(f"policy_step = {self.policy_step!r}: 'closed_form' or 'gradient'")
+        if self.cost_estimate not in ("dataset_value", "policy_exact"):
+            raise ValueError(
+                f"cost_estimate = {self.cost_estimate!r}: 'dataset_value' or 'policy_exact'"
+            )
+        if not (isinstance(self.n_iter, int) and self.n_iter >= 0):
+            raise ValueError(f"n_iter = {self.n_iter!r}: must be an integer >= 0")
+
+
+#: The keyword names ``lexisafe_tabular`` used before it took a ``TabularLexiSafeConfig``.
+_RENAMED = {
+    "xi": "xi_reward (and xi_cost)",
+    "xi_c": "xi_cost",
+    "nu_lam": "lambda_lr",
+    "lam0": "lambda_init",
+    "lr_c": "actor_step_cost",
+    "lr_r": "actor_step_reward",
+}
+
+
+def _config(config: TabularLexiSafeConfig | None, overrides: dict[str, Any]):
+    names = {f.name for f in fields(TabularLexiSafeConfig)}
+    for k in overrides:
+        if k not in names:
+            hint = f"; it is now {_RENAMED[k]}" if k in _RENAMED else ""
+            raise TypeError(f"lexisafe_tabular: no hyperparameter {k!r}{hint}")
+    return replace(config or TabularLexiSafeConfig(), **overrides)
+
+
 def lexisafe_tabular(
     model: TabularCMDP,
     pi_b: np.ndarray,
     kappa: Any = None,
+    config: TabularLexiSafeConfig | None = None,
     *,
     true_model: TabularCMDP | None = None,
     d_sa: np.ndarray | None = None,
-    variant: str = "intended",
-    policy_step: str = "closed_form",
-    algorithm: str | None = None,
-    n_iter: int = 100,
-    xi: float = 0.7,
-    xi_c: float | None = None,
-    beta_r: float = 1.0,
-    beta_c: Any = 1.0,
-    lr_c: float = 1.0,
-    lr_r: float = 1.0,
-    nu_lam: float = 1e-4,
-    lam0: Any = 0.0,
-    alpha: float = 1.0,
-    cost_estimate: str = "dataset_value",
-    theta0: Any = "uniform",
+    **overrides: Any,
 ) -> LexiSafeResult:
     """LexiSafe-SC (``alg:algorithm``) or LexiSafe-MC
     (``alg:lexisafe_multi_single_theta_clean``) with exact tabular steps.
@@ -296,8 +363,8 @@ def lexisafe_tabular(
 
     A "step" is either ``policy_step="closed_form"`` (the policy becomes the phase's
     argmax, ``awr_policy``) or ``"gradient"``: ``theta <- theta - lr * grad L`` exactly on
-    tabular logits, with ``L = -E_D[m log pi_theta]`` (``lr_c`` for cost steps, ``lr_r`` for
-    the reward step; the paper's ``nu_c``, ``nu_r``).
+    tabular logits, with ``L = -E_D[m log pi_theta]`` (``actor_step_cost`` for cost steps,
+    ``actor_step_reward`` for the reward step; the paper's ``nu_c``, ``nu_r``).
 
     ``cost_estimate`` (the batch quantity ``hat C_j`` of
     ``alg:lexisafe_multi_single_theta_clean L9``, ``hat C(tau)`` of ``alg:algorithm L13``):
@@ -316,13 +383,9 @@ def lexisafe_tabular(
         d_sa: the data law ``(S, A)`` of ``E_{(s,a)~D}`` (default ``d^{pi_b}`` on ``model``;
             pass ``counts / N`` for a dataset). Only gradient steps use it; closed-form steps
             extend ``pi_b m`` to states outside ``D`` as well.
-        variant: ``"intended"`` or ``"printed"`` (``policy_weights``).
-        algorithm: ``"SC"`` (needs K = 1) or ``"MC"``; default SC for one cost, else MC.
-        xi, xi_c: expectiles of the reward and cost critics (``xi_c`` defaults to ``xi``:
-            the paper uses 0.7 for both). beta_r, beta_c: inverse temperatures.
-        nu_lam, lam0, alpha: the multiplier step, start, and smoothing constant (``alpha``
-            is not in the paper's table; 1 means no smoothing).
-        theta0: ``"uniform"`` (zero logits), ``"behaviour"`` (``log pi_b``) or an array.
+        config: the hyperparameters (``TabularLexiSafeConfig``; default its defaults).
+        **overrides: fields of ``TabularLexiSafeConfig`` that replace ``config``'s
+            (``xi_reward=0.999, lambda_lr=1/3``); an unknown name is a ``TypeError``.
 
     Warns:
         InfeasibleThresholdWarning: once, when some ``kappa_j`` is below the least value of
@@ -332,6 +395,11 @@ def lexisafe_tabular(
             compares ``kappa`` with ``E_{s~D}[V^c_pi(s)]`` (``J_c`` with ``d0`` replaced by
             the data's state law ``d_s``), ``"policy_exact"`` with ``J_c`` from ``d0``.
     """
+    cfg = _config(config, overrides)
+    xi, xi_c, beta_r, beta_c = cfg.xi_reward, cfg.xi_cost, cfg.beta_r, cfg.beta_c
+    nu_lam, alpha, variant, cost_estimate = cfg.lambda_lr, cfg.alpha, cfg.variant, cfg.cost_estimate
+    policy_step, algorithm, n_iter, theta0 = cfg.policy_step, cfg.algorithm, cfg.n_iter, cfg.theta0
+    lr_c, lr_r = cfg.actor_step_cost, cfg.actor_step_reward
     pi_b = check_policy(model, pi_b, "pi_b")
     K = model.K
     if K < 1:
@@ -343,13 +411,6 @@ def lexisafe_tabular(
         algorithm = "SC" if K == 1 else "MC"
     if algorithm not in ("SC", "MC") or (algorithm == "SC" and K != 1):
         raise ValueError(f"algorithm = {algorithm!r}: 'SC' (K = 1) or 'MC'")
-    if policy_step not in ("closed_form", "gradient"):
-        raise ValueError(f"policy_step = {policy_step!r}: 'closed_form' or 'gradient'")
-    if cost_estimate not in ("dataset_value", "policy_exact"):
-        raise ValueError(f"cost_estimate = {cost_estimate!r}: 'dataset_value' or 'policy_exact'")
-    if not 0.0 <= alpha <= 1.0:
-        raise ValueError(f"alpha = {alpha}: must lie in [0, 1]")
-    xi_c = xi if xi_c is None else xi_c
     eval_model = model if true_model is None else true_model
     critic_r = tabular_iql(model, pi_b, nu=None, xi=xi)
     critics_c = [tabular_iql(model, pi_b, nu=j, xi=xi_c) for j in range(K)]
@@ -372,7 +433,7 @@ def lexisafe_tabular(
             raise ValueError(f"theta0 = {theta0!r}: 'uniform', 'behaviour' or an array")
     else:
         theta = np.array(theta0, dtype=np.float64, copy=True)
-    lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (K,)).copy()
+    lam = np.broadcast_to(np.asarray(cfg.lambda_init, dtype=np.float64), (K,)).copy()
     wkw = dict(beta_r=beta_r, beta_c=beta_c, variant=variant, form=form, algorithm=algorithm)
 
     def step(theta: np.ndarray, sign: float, log_abs: np.ndarray, lr: float) -> np.ndarray:
@@ -408,22 +469,7 @@ def lexisafe_tabular(
         hist["C_hat"].append(C_hat)
         hist["C_tilde"].append(np.asarray(C_tilde).copy())
     history = {k: np.array(v) for k, v in hist.items()}
-    config = dict(
-        variant=variant,
-        policy_step=policy_step,
-        algorithm=algorithm,
-        n_iter=n_iter,
-        xi=xi,
-        xi_c=xi_c,
-        beta_r=beta_r,
-        beta_c=beta_c,
-        lr_c=lr_c,
-        lr_r=lr_r,
-        nu_lam=nu_lam,
-        alpha=alpha,
-        cost_estimate=cost_estimate,
-        kappa=kappa.tolist(),
-    )
+    config = {**asdict(replace(cfg, algorithm=algorithm)), "kappa": kappa.tolist()}
     return LexiSafeResult(
         policy=softmax(theta),
         theta=theta,

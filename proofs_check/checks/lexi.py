@@ -71,8 +71,8 @@ __all__ = [
 LAM_INF = 1e6
 #: Hyperparameters: the paper's table, and the limit regime of docs/paper_notes.md.
 REGIMES: dict[str, dict[str, float]] = {
-    "paper": dict(xi=0.7, xi_c=0.7, beta_r=1.0, beta_c=1.0),
-    "limit": dict(xi=0.999, xi_c=0.001, beta_r=100.0, beta_c=100.0),
+    "paper": dict(xi_reward=0.7, xi_cost=0.7, beta_r=1.0, beta_c=1.0, alpha=1.0),
+    "limit": dict(xi_reward=0.999, xi_cost=0.001, beta_r=100.0, beta_c=100.0, alpha=1.0),
 }
 #: alg.fixed_point verdict rule: a case agrees with the optimum when |J_r gap| and the
 #: constraint violation are both <= FP_TOL in units of r_max / (1-gamma), c_max / (1-gamma).
@@ -84,7 +84,7 @@ DRIFT_TOL = 1e-6
 PHASE_MOVE_FRAC = 0.1
 #: alg.no_safety_drift: "converged" means J_c <= kappa for this many iterations in a row.
 CONVERGED_WINDOW = 10
-TRAJ = dict(lr_c=1.0, lr_r=1.0, nu_lam=1.0 / 3.0, n_iter=300)
+TRAJ = dict(actor_step_cost=1.0, actor_step_reward=1.0, lambda_lr=1.0 / 3.0, n_iter=300)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -178,7 +178,7 @@ def limit_policy(
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """``(pi_inf, lambda_inf, note)``: where ``lexisafe_tabular`` ends (module doc)."""
     regime = REGIMES[regime_name]
-    crit = _run(inst, n_iter=1, nu_lam=0.0, cost_estimate="dataset_value", **regime)
+    crit = _run(inst, n_iter=1, lambda_lr=0.0, cost_estimate="dataset_value", **regime)
     kappa = inst.kappa
     K = inst.m.K
     if estimate == "dataset_value":
@@ -207,7 +207,9 @@ def limit_policy(
             lam, note = np.array([hi_]), f"root of J_c(pi_lambda) = kappa at lambda = {hi_:.5g}"
     pi = _pi_of_lambda(inst, crit, lam, regime, schedule)
     if schedule == "closed_form":
-        res = _run(inst, n_iter=1, nu_lam=0.0, lam0=lam, policy_step="closed_form", **regime)
+        res = _run(
+            inst, n_iter=1, lambda_lr=0.0, lambda_init=lam, policy_step="closed_form", **regime
+        )
         if not np.allclose(res.policy, pi, atol=1e-10):
             raise RuntimeError("lexisafe_tabular's closed-form step differs from the formula")
         pi = res.policy
@@ -218,12 +220,12 @@ def limit_policy(
         res = _run(
             inst,
             n_iter=1,
-            nu_lam=0.0,
-            lam0=lam,
+            lambda_lr=0.0,
+            lambda_init=lam,
             policy_step="gradient",
             theta0=theta0,
-            lr_c=lr,
-            lr_r=lr,
+            actor_step_cost=lr,
+            actor_step_reward=lr,
             **regime,
         )
         with np.errstate(invalid="ignore"):
@@ -334,7 +336,7 @@ def _traj_instance(K: int, seed: int) -> Instance:
     m0 = garnet(8, 3, 3, K, 0.9, rng=10 + seed)
     pi_b = _behaviour(8, 3, 10 + seed)
     J_u = ev.evaluate(m0, pi_b).J_c
-    crit = lexisafe_tabular(dataclasses.replace(m0, kappa=J_u), pi_b, n_iter=1, nu_lam=0.0)
+    crit = lexisafe_tabular(dataclasses.replace(m0, kappa=J_u), pi_b, n_iter=1, lambda_lr=0.0)
     d_s = ev.occupancy(m0, pi_b).sum(axis=1)
     J_p = []
     for j in range(K):
@@ -404,11 +406,11 @@ def sequential_trajectory(
                 inst.pi_b,
                 true_model=m,
                 theta0=theta,
-                lam0=lam[: j + 1],
+                lambda_init=lam[: j + 1],
                 n_iter=10,
-                lr_c=TRAJ["lr_c"],
-                lr_r=0.0,
-                nu_lam=TRAJ["nu_lam"],
+                actor_step_cost=TRAJ["actor_step_cost"],
+                actor_step_reward=0.0,
+                lambda_lr=TRAJ["lambda_lr"],
                 **kw,
             )
             theta, lam[: j + 1] = res.theta, res.lam
@@ -416,7 +418,7 @@ def sequential_trajectory(
             Jr.extend(res.history["J_r"])
             n += 10
         ends.append(len(Jc) - 1)
-    res = lexisafe_tabular(m, inst.pi_b, theta0=theta, lam0=lam, **kw, **TRAJ)
+    res = lexisafe_tabular(m, inst.pi_b, theta0=theta, lambda_init=lam, **kw, **TRAJ)
     Jc.extend(res.history["J_c"])
     Jr.extend(res.history["J_r"])
     return np.array(Jc), np.array(Jr), ends

@@ -427,7 +427,16 @@ def _k_settings(prof: dict[str, Any]) -> tuple[list[KSetting], np.ndarray]:
     for mdl in cost_count_family(prof["K"], base):
         res = solve_lexicographic(mdl, on_infeasible="relax")
         thr = np.array([s.threshold for s in sorted(res.stages, key=lambda s: s.cost)])
-        lx = lexisafe_tabular(mdl, pi_b, n_iter=prof["lexi_iter"], xi=XI, beta_r=BETA, beta_c=BETA)
+        lx = lexisafe_tabular(
+            mdl,
+            pi_b,
+            n_iter=prof["lexi_iter"],
+            xi_reward=XI,
+            xi_cost=XI,
+            beta_r=BETA,
+            beta_c=BETA,
+            alpha=1.0,
+        )
         v = evaluate(mdl, lx.policy)
         out.append(
             KSetting(
@@ -479,7 +488,14 @@ def k_sweep(profile: str) -> Sweep:
                 )
                 v = evaluate(ks.model, res.solution.policy)
                 lx = lexisafe_tabular(
-                    M, emp.pi_b_hat, n_iter=prof["lexi_iter"], xi=XI, beta_r=BETA, beta_c=BETA
+                    M,
+                    emp.pi_b_hat,
+                    n_iter=prof["lexi_iter"],
+                    xi_reward=XI,
+                    xi_cost=XI,
+                    beta_r=BETA,
+                    beta_c=BETA,
+                    alpha=1.0,
                 )
                 w = evaluate(ks.model, lx.policy)
                 est = max(
