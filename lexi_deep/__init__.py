@@ -1,7 +1,16 @@
 """lexi_deep: LexiSafe and its baselines in PyTorch."""
 
 from .buffer import Batch, ReplayBuffer, safe_trajectory_mask, trajectory_ids
-from .config import LOSS_VARIANTS, SCHEDULES, LexiSafeConfig, episodic_to_value_threshold
+from .config import (
+    ADVANTAGE_SOURCES,
+    BETA_SCHEDULES,
+    COST_ESTIMATES,
+    LAMBDA_UNITS,
+    LOSS_VARIANTS,
+    SCHEDULES,
+    LexiSafeConfig,
+    episodic_to_value_threshold,
+)
 from .device import DEVICE_TYPES, DeviceUnavailableError, resolve_device
 from .evaluation import (
     RolloutEvaluation,
@@ -40,6 +49,7 @@ from .trainers import (
     WeightedIQLTrainer,
     build_policy,
     build_trainer,
+    initial_state_rows,
 )
 from .training import (
     InvalidCheckpointError,
@@ -52,6 +62,11 @@ from .training import (
 
 __all__ = [
     "ALGORITHMS",
+    "ADVANTAGE_SOURCES",
+    "BETA_SCHEDULES",
+    "COST_ESTIMATES",
+    "LAMBDA_UNITS",
+    "initial_state_rows",
     "DEVICE_TYPES",
     "DeviceUnavailableError",
     "resolve_device",

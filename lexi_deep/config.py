@@ -12,7 +12,16 @@ from dataclasses import dataclass, fields
 
 from .device import parse_device
 
-__all__ = ["LexiSafeConfig", "LOSS_VARIANTS", "SCHEDULES", "episodic_to_value_threshold"]
+__all__ = [
+    "LexiSafeConfig",
+    "LOSS_VARIANTS",
+    "SCHEDULES",
+    "COST_ESTIMATES",
+    "ADVANTAGE_SOURCES",
+    "BETA_SCHEDULES",
+    "LAMBDA_UNITS",
+    "episodic_to_value_threshold",
+]
 
 #: Loss variants, mirroring ``lexi_tabular.algorithms``: ``"printed"`` is eq_8..eq_18 exactly
 #: as printed; ``"intended"`` flips the sign of the reward-phase loss (see ``losses``).
@@ -20,6 +29,17 @@ LOSS_VARIANTS = ("printed", "intended")
 #: Phase schedules: every step runs all phases (Algorithms 1 and 2 as printed), or one phase
 #: at a time (the behaviour of Figure ``fig:lexi_multi_cost``).
 SCHEDULES = ("interleaved", "sequential")
+#: Where the multiplier's cost estimate comes from: the paper's batch mean of the IQL cost
+#: value (open loop), or the closed-loop ``J_cj(pi_theta)`` of a fitted-Q evaluation critic.
+COST_ESTIMATES = ("dataset_value", "policy")
+#: Which critics give the policy steps' advantages: the IQL (behaviour, in-sample) critics,
+#: or fitted-Q evaluation critics of the current policy (soft policy iteration).
+ADVANTAGE_SOURCES = ("behaviour", "policy")
+#: Temperature schedules: beta fixed, or geometric from beta_c / beta_r to beta_max.
+BETA_SCHEDULES = ("constant", "geometric")
+#: Units of lambda: the paper's (exponent ``beta A^r - lam A^c``) or reward per cost
+#: (exponent ``beta (A^r - lam A^c)``, so lambda keeps its meaning while beta anneals).
+LAMBDA_UNITS = ("paper", "reward")
 
 
 def episodic_to_value_threshold(kappa_episode: float, horizon: int, gamma: float) -> float:
@@ -110,6 +130,67 @@ class LexiSafeConfig:
     same networks and batches everywhere; a missing device is a ``DeviceUnavailableError``
     when the trainer is built)."""
 
+    cost_estimate: str = "dataset_value"
+    """The multiplier's cost estimate C_hat_j: 'dataset_value' (the paper's E_batch[V^c_IQL(s)],
+    open loop) or 'policy' (closed loop: J_hat_cj = sum_n w_n sum_a pi(a|s0_n) Q^pi_cj(s0_n, a)
+    of a fitted-Q evaluation critic of pi_theta over the trainer's initial states)."""
+    advantages: str = "behaviour"
+    """Advantages of the policy steps: 'behaviour' (the IQL critics, as printed) or 'policy'
+    (fitted-Q evaluation critics of the current pi_theta for the reward and every cost)."""
+    beta_schedule: str = "constant"
+    """Temperature: 'constant' (beta_c, beta_r) or 'geometric' (beta_0 (beta_max/beta_0)^(t/T)
+    with beta_0 = beta_c or beta_r, T = beta_anneal_steps, t the phase's step in the
+    sequential schedule and the update count in the interleaved one; held at beta_max)."""
+    beta_max: float = 1.0
+    """Final temperature of the geometric schedule (unused when 'constant')."""
+    beta_anneal_steps: int = 1
+    """Steps T over which the geometric schedule reaches beta_max."""
+    lambda_units: str = "paper"
+    """'paper' (exponent beta_r A^r - sum lam_j A^c_j, as printed) or 'reward' (exponent
+    beta (A^r - sum lam_j A^c_j): lam in reward per cost, lam_paper = beta lam)."""
+    hold_slack: float | None = None
+    """None: every lam_j ascends on C_tilde_j - kappa_j from step 0 (as printed). A number s:
+    Definition 3's held stages -- lam_j stays at lambda_init until cost phase j ends, which
+    fixes b_j = max(kappa_j, C_tilde_j + s); then lam_j ascends on C_tilde_j - b_j. Meant for
+    schedule='sequential' (with 'interleaved' no phase ends, so every lam_j stays put)."""
+    awr_normalize: bool = False
+    """Subtract each agent's batch maximum from the AWR exponent before exp (weights in (0, 1],
+    the same per-state fixed point; lets a large beta through the clip)."""
+
+    @classmethod
+    def corrected(cls, **overrides) -> LexiSafeConfig:
+        """The corrected recipe (docs/paper_notes.md, ``lexi_tabular.lexisafe_corrected_tabular``):
+        intended signs, closed-loop cost estimate and advantages of the current policy
+        (fitted-Q evaluation), sequential Definition 3 stages (each cost phase runs its
+        ``phase_steps``, Pi_{j-1} by Lagrange penalties, relaxed stages held at least value +
+        slack), beta annealed geometrically to beta_max, lambda in reward units with
+        ``lagrange_update`` on the closed-loop estimate, no smoothing. ``overrides`` replace
+        any field (e.g. kappa, gamma, the step counts)."""
+        base = dict(
+            variant="intended",
+            cost_estimate="policy",
+            advantages="policy",
+            schedule="sequential",
+            cost_phase_lagrange=True,
+            phase_steps=1000,
+            phase_min_steps=1000,
+            beta_schedule="geometric",
+            beta_c=1.0,
+            beta_r=1.0,
+            beta_max=100.0,
+            beta_anneal_steps=1000,
+            lambda_units="reward",
+            lambda_lr=1e-2,
+            hold_slack=1e-3,
+            awr_normalize=True,
+            exp_clip=math.inf,
+            alpha=1.0,
+        )
+        base.update(overrides)
+        if "phase_steps" in overrides and "phase_min_steps" not in overrides:
+            base["phase_min_steps"] = base["phase_steps"]
+        return cls(**base)
+
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
             if not ok:
@@ -170,6 +251,44 @@ class LexiSafeConfig:
             "log_std_min",
             f"must be below log_std_max = {self.log_std_max}",
         )
+        need(
+            self.cost_estimate in COST_ESTIMATES,
+            "cost_estimate",
+            f"must be one of {COST_ESTIMATES}",
+        )
+        need(
+            self.advantages in ADVANTAGE_SOURCES,
+            "advantages",
+            f"must be one of {ADVANTAGE_SOURCES}",
+        )
+        need(
+            self.beta_schedule in BETA_SCHEDULES,
+            "beta_schedule",
+            f"must be one of {BETA_SCHEDULES}",
+        )
+        need(
+            math.isfinite(self.beta_max) and self.beta_max > 0,
+            "beta_max",
+            "must be finite and > 0",
+        )
+        need(
+            isinstance(self.beta_anneal_steps, int) and self.beta_anneal_steps >= 1,
+            "beta_anneal_steps",
+            "must be an integer >= 1",
+        )
+        if self.beta_schedule == "geometric":
+            need(self.beta_c > 0 and self.beta_r > 0, "beta_c", "geometric schedule: beta_c, "
+                 "beta_r must be > 0")  # fmt: skip
+        need(self.lambda_units in LAMBDA_UNITS, "lambda_units", f"must be one of {LAMBDA_UNITS}")
+        if self.hold_slack is not None:
+            need(
+                isinstance(self.hold_slack, (int, float))
+                and math.isfinite(self.hold_slack)
+                and self.hold_slack >= 0,
+                "hold_slack",
+                "must be None or a finite number >= 0",
+            )
+        need(isinstance(self.awr_normalize, bool), "awr_normalize", "must be a bool")
         need(isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0")
         need(isinstance(self.device, str), "device", "must be a device name such as 'cuda:0'")
         parse_device(self.device)

@@ -53,9 +53,16 @@ def awr_weight(x: torch.Tensor, clip: float) -> torch.Tensor:
     return torch.exp(x.detach()).clamp(max=clip)
 
 
-def awr_loss(log_prob: torch.Tensor, x: torch.Tensor, clip: float) -> torch.Tensor:
+def awr_loss(
+    log_prob: torch.Tensor, x: torch.Tensor, clip: float, normalize: bool = False
+) -> torch.Tensor:
     """Advantage-weighted regression ``-mean(min(exp(x), clip) * log pi(a|s))`` over the
-    last axis (IQL's policy extraction with ``x = beta A``)."""
+    last axis (IQL's policy extraction with ``x = beta A``). With ``normalize`` the exponent
+    is shifted by its maximum over the last axis first (``x - max x``: every weight in
+    (0, 1], the loss scaled by one positive constant per batch, the same per-state fixed
+    point ``pi ∝ pi_b exp(x)``)."""
+    if normalize:
+        x = x - x.detach().amax(-1, keepdim=True)
     return -(awr_weight(x, clip) * log_prob).mean(-1)
 
 
@@ -68,6 +75,7 @@ def cost_phase_policy_loss(
     lam_prev: torch.Tensor | None = None,
     adv_prev: torch.Tensor | None = None,
     variant: str = "intended",
+    normalize: bool = False,
 ) -> torch.Tensor:
     """Cost phase j: ``E[-exp(-beta_c A^c_j) log pi]`` (the loss after eq_8 / eq_15, the same
     in both variants).
@@ -76,13 +84,14 @@ def cost_phase_policy_loss(
     advantages of the higher-priority costs), the exponent also gets
     ``- sum_i lambda_i A^c_i``: the Lagrange form of the restriction to Pi_{j-1}
     (Definition 3). ``variant`` is accepted for symmetry; both variants agree here.
+    ``normalize``: see ``awr_loss``.
     """
     if variant not in ("printed", "intended"):
         raise ValueError(f"variant = {variant!r}: expected 'printed' or 'intended'")
     x = -beta_c * adv_c
     if lam_prev is not None and adv_prev is not None and adv_prev.shape[-2] > 0:
         x = x - (lam_prev.unsqueeze(-1) * adv_prev).sum(-2)
-    return awr_loss(log_prob, x, clip)
+    return awr_loss(log_prob, x, clip, normalize)
 
 
 def reward_phase_policy_loss(
@@ -94,16 +103,20 @@ def reward_phase_policy_loss(
     *,
     clip: float,
     variant: str = "intended",
+    normalize: bool = False,
 ) -> torch.Tensor:
     """Reward phase: exponent ``beta_r (A^r - sum_j lambda_j / beta_r A^c_j)`` =
     ``beta_r A^r - sum_j lambda_j A^c_j`` (eq_11 / eq_18's loss).
 
     Shapes: ``log_prob, adv_r`` ``(..., N)``; ``adv_c`` ``(..., K, N)``; ``lam`` ``(..., K)``.
     ``"intended"``: ``E[-w log pi]`` (weighted NLL); ``"printed"``: ``E[+w log pi]``.
+    ``normalize``: see ``awr_loss``.
     """
     x = beta_r * adv_r - (lam.unsqueeze(-1) * adv_c).sum(-2)
     if variant == "intended":
-        return awr_loss(log_prob, x, clip)
+        return awr_loss(log_prob, x, clip, normalize)
+    if normalize:
+        x = x - x.detach().amax(-1, keepdim=True)
     if variant == "printed":
         return (awr_weight(x, clip) * log_prob).mean(-1)
     raise ValueError(f"variant = {variant!r}: expected 'printed' or 'intended'")

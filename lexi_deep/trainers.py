@@ -25,9 +25,12 @@ Implementation choices the paper leaves open (each documented where it is made):
 
 from __future__ import annotations
 
+import copy
+import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from .buffer import Batch
@@ -53,6 +56,7 @@ __all__ = [
     "ALGORITHMS",
     "build_policy",
     "build_trainer",
+    "initial_state_rows",
 ]
 
 ALGORITHMS = ("lexisafe", "iql", "weighted_iql", "bc_all", "bc_safe")
@@ -343,6 +347,104 @@ class LexiSafeTrainer(IQLTrainer):
         self.c_tilde_started = False
         self.phase = 0 if config.schedule == "sequential" else -1
         self.phase_step = 0
+        # -- the corrected recipe's pieces (absent on the paper's default path) ----------
+        self.uses_fqe = config.cost_estimate == "policy" or config.advantages == "policy"
+        if self.uses_fqe:
+            # fitted-Q evaluation critics of pi_theta, one per objective (reward first): a
+            # copy of the IQL critics' initial networks (no draw from any generator, so the
+            # IQL critics and the policy are initialised as on the default path); only its
+            # q / q_target are used (V^pi(s) = E_{a~pi} Q^pi(s, a)).
+            self.fqe = copy.deepcopy(critics)
+            self.fqe_opt = _adam(list(self.fqe.q.parameters()), config.critic_lr)
+            self.fqe_gen = torch.Generator().manual_seed(config.seed + 1)
+        self.init_obs: torch.Tensor | None = None
+        self.init_w: torch.Tensor | None = None
+        self.held = torch.zeros(K, dtype=torch.bool, device=self.device)
+        self.b = self.kappa.expand(G, K).clone()
+
+    # -- corrected recipe: closed-loop critics, temperature, held stages -----------------
+    def set_initial_states(self, obs: Any, weights: Any = None) -> None:
+        """The states s0_n (``(N0, d)`` or ``(G, N0, d)``) and weights w_n (``(N0,)``, summing
+        to 1; default uniform) of the closed-loop estimate ``J_hat_cj = sum_n w_n sum_a
+        pi(a|s0_n) Q^pi_cj(s0_n, a)``. Unset: the current batch's states, uniformly (for iid
+        tabular data that estimates ``E_{s~d_D}[V^pi_c(s)]``, not ``J`` from ``d0``)."""
+        o = torch.tensor(np.array(obs, np.float32), device=self.device)
+        if o.ndim == 2:
+            o = o.unsqueeze(0).expand(self.config.n_agents, *o.shape)
+        n0 = o.shape[1]
+        w = (
+            torch.full((n0,), 1.0 / n0)
+            if weights is None
+            else torch.tensor(np.array(weights, np.float64), dtype=torch.float32)
+        )
+        if w.shape != (n0,) or not bool(torch.isfinite(w).all()) or float(w.min()) < 0:
+            raise ValueError(f"weights: expected {n0} finite non-negative numbers")
+        self.init_obs, self.init_w = o.contiguous(), (w / w.sum()).to(self.device)
+
+    def beta(self, phase: int) -> float:
+        """The temperature of policy phase ``phase`` (``0..K-1`` cost, ``K`` reward) now."""
+        cfg = self.config
+        b0 = cfg.beta_r if phase == self.K else cfg.beta_c
+        if cfg.beta_schedule == "constant":
+            return b0
+        t = self.phase_step if cfg.schedule == "sequential" else self.step
+        frac = min(1.0, t / cfg.beta_anneal_steps)
+        return float(b0 * math.exp(frac * math.log(cfg.beta_max / b0)))
+
+    def _combine_twins(self, q: torch.Tensor) -> torch.Tensor:
+        """``(G, T, M, ...)`` -> ``(G, M, ...)``: min over twins for the reward, max for costs."""
+        return torch.cat([q[:, :, :1].amin(1), q[:, :, 1:].amax(1)], dim=1)
+
+    def _policy_values(self, obs: torch.Tensor, target: bool) -> tuple[torch.Tensor, Any]:
+        """``V^pi(s) = E_{a~pi} Q^pi(s, a)`` ``(G, M, N)`` from the FQE critics, and (discrete)
+        ``Q^pi(s, .)`` ``(G, M, N, A)``: exact expectation over a categorical policy, the mean
+        of 4 draws a ~ pi for a Gaussian one."""
+        net = self.fqe.q_target if target else self.fqe.q
+        if self.fqe.discrete:
+            q_all = self._combine_twins(net(obs[:, None, None]))  # (G, M, N, A)
+            p = self.policy.probs(obs)[:, None]  # (G, 1, N, A)
+            return (p * q_all).sum(-1), q_all
+        vs = []
+        for _ in range(4):
+            a = self.policy.act(obs, deterministic=False, generator=self.fqe_gen)
+            vs.append(self._combine_twins(self.fqe.q_values(obs, a, target=target)))
+        return torch.stack(vs).mean(0), None
+
+    def fqe_step(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """One fitted-Q evaluation step of pi_theta for every objective (target ``nu +
+        gamma (1 - done) E_{a'~pi} Q^pi_target(s', a')``); returns the current policy's
+        advantages ``A^pi(s, a) = Q^pi_target(s, a) - V^pi_target(s)`` ``(G, M, N)``."""
+        cfg = self.config
+        signal = self.signals(batch)
+        with torch.no_grad():
+            v_next, _ = self._policy_values(batch.next_obs, target=True)  # (G, M, N)
+        q = self.fqe.q_values(batch.obs, batch.act)  # (G, T, M, N)
+        loss = td_loss(
+            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], cfg.gamma
+        ).mean(-1)
+        total = loss.sum()
+        info = {"fqe_loss": _check("fqe_loss", total, self.step) / cfg.n_agents}
+        self.fqe_opt.zero_grad(set_to_none=True)
+        total.backward()
+        self.fqe_opt.step()
+        soft_update(self.fqe.q_target, self.fqe.q, cfg.tau)
+        with torch.no_grad():
+            v, q_all = self._policy_values(batch.obs, target=True)
+            q_sa = self._combine_twins(self.fqe.q_values(batch.obs, batch.act, target=True))
+            adv = q_sa - v
+        return adv, info
+
+    def policy_cost_estimate(self, batch: Batch) -> torch.Tensor:
+        """The closed-loop ``J_hat_cj`` ``(G, K)`` (``set_initial_states``)."""
+        with torch.no_grad():
+            obs = self.init_obs if self.init_obs is not None else batch.obs
+            v, _ = self._policy_values(obs, target=True)  # (G, M, N0)
+            if self.init_w is None:
+                return v[:, 1:].mean(-1)
+            return (v[:, 1:] * self.init_w).sum(-1)
+
+    def _lam_for_loss(self, lam: torch.Tensor, beta: float) -> torch.Tensor:
+        return lam * beta if self.config.lambda_units == "reward" else lam
 
     def signals(self, batch: Batch) -> torch.Tensor:
         """``(G, 1 + K, N)``: the reward then each cost."""
@@ -353,6 +455,12 @@ class LexiSafeTrainer(IQLTrainer):
         i = cfg.order[j]
         prev = list(cfg.order[:j]) if cfg.cost_phase_lagrange else []
         lam_prev, adv_prev = self.lam[:, prev], adv[:, [1 + p for p in prev]]
+        if self._default_extraction:
+            beta_c, kw = cfg.beta_c, {}
+        else:
+            beta_c = self.beta(j)
+            lam_prev = self._lam_for_loss(lam_prev, beta_c)
+            kw = {"normalize": cfg.awr_normalize}
         return self.policy_step(
             j,
             f"policy_loss_cost{i}",
@@ -360,16 +468,31 @@ class LexiSafeTrainer(IQLTrainer):
             lambda logp: cost_phase_policy_loss(
                 logp,
                 adv[:, 1 + i],
-                cfg.beta_c,
+                beta_c,
                 clip=cfg.exp_clip,
                 lam_prev=lam_prev,
                 adv_prev=adv_prev,
                 variant=cfg.variant,
+                **kw,
             ),
+        )
+
+    @property
+    def _default_extraction(self) -> bool:
+        cfg = self.config
+        return (
+            cfg.beta_schedule == "constant"
+            and cfg.lambda_units == "paper"
+            and not cfg.awr_normalize
         )
 
     def _reward_phase(self, batch: Batch, adv: torch.Tensor) -> float:
         cfg = self.config
+        if self._default_extraction:
+            beta_r, lam, kw = cfg.beta_r, self.lam, {}
+        else:
+            beta_r = self.beta(self.K)
+            lam, kw = self._lam_for_loss(self.lam, beta_r), {"normalize": cfg.awr_normalize}
         return self.policy_step(
             self.K,
             "policy_loss_reward",
@@ -378,10 +501,11 @@ class LexiSafeTrainer(IQLTrainer):
                 logp,
                 adv[:, 0],
                 adv[:, 1:],
-                self.lam,
-                cfg.beta_r,
+                lam,
+                beta_r,
                 clip=cfg.exp_clip,
                 variant=cfg.variant,
+                **kw,
             ),
         )
 
@@ -390,12 +514,24 @@ class LexiSafeTrainer(IQLTrainer):
         when K = 1 and alpha = 1); comments name its lines (``L4-L7`` etc.)."""
         cfg = self.config
         adv, v_new, info = self.critic_step(batch)  # L4-L7
-        c_hat = v_new[:, 1:].mean(-1)  # L9: (G, K)
+        if self.uses_fqe:
+            adv_pi, fqe_info = self.fqe_step(batch)
+            info.update(fqe_info)
+            if cfg.advantages == "policy":
+                adv = adv_pi
+        if cfg.cost_estimate == "policy":
+            c_hat = self.policy_cost_estimate(batch)  # closed loop: J_hat_cj(pi_theta)
+        else:
+            c_hat = v_new[:, 1:].mean(-1)  # L9: (G, K)
         if self.c_tilde_started:
             self.c_tilde = smooth_cost_estimate(self.c_tilde, c_hat, cfg.alpha)  # L10
         else:
             self.c_tilde, self.c_tilde_started = c_hat.clone(), True
-        self.lam = lagrange_update(self.lam, self.c_tilde, self.kappa, cfg.lambda_lr)  # L12
+        if cfg.hold_slack is None:
+            self.lam = lagrange_update(self.lam, self.c_tilde, self.kappa, cfg.lambda_lr)  # L12
+        else:  # Definition 3's held stages: only held constraints, against b_j
+            lam_new = lagrange_update(self.lam, self.c_tilde, self.b, cfg.lambda_lr)
+            self.lam = torch.where(self.held, lam_new, self.lam)
         if cfg.schedule == "interleaved":
             for j in range(self.K):  # L11-L14
                 info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)
@@ -409,6 +545,11 @@ class LexiSafeTrainer(IQLTrainer):
             if (
                 met and self.phase_step >= cfg.phase_min_steps
             ) or self.phase_step >= cfg.phase_steps:
+                if cfg.hold_slack is not None:  # the stage's held threshold b_i
+                    self.b[:, i] = torch.maximum(
+                        self.kappa[i].expand(cfg.n_agents), self.c_tilde[:, i] + cfg.hold_slack
+                    )
+                    self.held[i] = True
                 self.phase, self.phase_step = self.phase + 1, 0
         else:
             info["policy_loss_reward"] = self._reward_phase(batch, adv)
@@ -417,6 +558,9 @@ class LexiSafeTrainer(IQLTrainer):
             info[f"lambda{i}"] = float(self.lam[:, i].mean())
             info[f"c_hat{i}"] = float(c_hat[:, i].mean())
             info[f"c_tilde{i}"] = float(self.c_tilde[:, i].mean())
+        if cfg.hold_slack is not None:
+            for i in range(self.K):
+                info[f"held_threshold{i}"] = float(self.b[:, i].mean())
         info["phase"] = float(self.phase)
         self.step += 1
         return info
@@ -431,6 +575,10 @@ class LexiSafeTrainer(IQLTrainer):
             phase=self.phase,
             phase_step=self.phase_step,
         )
+        if self.uses_fqe:
+            state.update(fqe=self.fqe.state_dict(), fqe_opt=self.fqe_opt.state_dict())
+        if self.config.hold_slack is not None:
+            state.update(held=self.held.clone(), b=self.b.clone())
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -441,6 +589,24 @@ class LexiSafeTrainer(IQLTrainer):
         self.c_tilde_started = bool(state["c_tilde_started"])
         self.phase = int(state["phase"])
         self.phase_step = int(state["phase_step"])
+        if self.uses_fqe:
+            self.fqe.load_state_dict(state["fqe"])
+            self.fqe_opt.load_state_dict(state["fqe_opt"])
+        if self.config.hold_slack is not None:
+            self.held = state["held"].to(self.device, copy=True)
+            self.b = state["b"].to(self.device, copy=True)
+
+
+def initial_state_rows(dataset: Any) -> np.ndarray:
+    """Row indices of the dataset's trajectory starts: row 0 and every row after a terminal or
+    a timeout (the s0 of the closed-loop estimate: pass ``dataset["observations"][rows]`` to
+    ``LexiSafeTrainer.set_initial_states``). Not for iid tabular data, whose rows have no
+    trajectories (there pass ``d0`` itself, or leave the batch states)."""
+    term = np.asarray(dataset["terminals"], bool)
+    tout = np.asarray(dataset.get("timeouts", np.zeros_like(term)), bool)
+    ends = term | tout
+    rows = np.concatenate([[0], np.flatnonzero(ends[:-1]) + 1]) if len(ends) else np.zeros(0)
+    return rows.astype(np.int64)
 
 
 def build_policy(

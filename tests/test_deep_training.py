@@ -176,6 +176,29 @@ PROBES = {
     "n_agents": (2, lambda c: _run(c, 0).trainer.lam.shape),
     "seed": (7, lambda c: _params_after(c, 0)),
     "device": ("cuda", _device),
+    "cost_estimate": ("policy", lambda c: _run(c, 1).history[0]["c_hat0"]),
+    "advantages": ("policy", _params_after),
+    "beta_schedule": (
+        "geometric",
+        lambda c: _params_after(dataclasses.replace(c, beta_max=50.0, beta_anneal_steps=2)),
+    ),
+    "beta_max": (
+        50.0,
+        lambda c: _params_after(dataclasses.replace(c, beta_schedule="geometric")),
+    ),
+    "beta_anneal_steps": (
+        5,
+        lambda c: _params_after(dataclasses.replace(c, beta_schedule="geometric", beta_max=50.0)),
+    ),
+    "lambda_units": (
+        "reward",
+        lambda c: _params_after(dataclasses.replace(c, beta_c=3.0, beta_r=3.0)),
+    ),
+    "hold_slack": (
+        0.5,
+        lambda c: _lam(dataclasses.replace(c, schedule="sequential", phase_steps=1), 3),
+    ),
+    "awr_normalize": (True, lambda c: _run(c, 1).history[0]["policy_loss_reward"]),
 }
 
 
