@@ -28,14 +28,21 @@ with ``R_min, R_max`` the lowest and highest episode returns in the dataset (DSR
 fixed per-task reference returns; this task has none).
 
     python examples/pendulum_safe.py [--steps N] [--seeds K] [--episodes E] [--quick]
+        [--out FILE] [--write-results]
 
-Writes ``examples/results/pendulum.json`` (or ``--out``) and prints the table.
+Prints the table and writes the JSON to ``--out``; by default to ``pendulum.json`` (a full
+run) or ``pendulum-quick.json`` (``--quick``) under ``examples/`` of the run's results
+directory: ``$LEXISAFE_RESULTS``, else ``~/.cache/lexisafe/results`` (the layout of
+``proofs_check.outputs``), never into the repository. The tracked, committed
+``examples/results/pendulum.json`` (the run README.md quotes) is rewritten only by a full
+run with ``--write-results`` (or ``LEXISAFE_WRITE_RESULTS=1``); ``--quick`` never writes it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -67,6 +74,21 @@ TARGET_PROBS = (0.25, 0.25, 0.2, 0.3)
 NOISE_LEVELS = (0.2, 0.6, 1.0)
 """Per-episode standard deviations of the Gaussian action noise (torque units)."""
 RESULTS = Path(__file__).resolve().parent / "results" / "pendulum.json"
+"""The tracked result of a full run (written only with ``--write-results``)."""
+
+
+def default_out(quick: bool) -> Path:
+    """Where a run writes its JSON without ``--out``: ``examples/pendulum[-quick].json``
+    under ``$LEXISAFE_RESULTS``, else ``$XDG_CACHE_HOME/lexisafe/results`` (default
+    ``~/.cache/lexisafe/results``): the results directory of ``proofs_check.outputs``,
+    outside the repository."""
+    base = os.environ.get("LEXISAFE_RESULTS")
+    if base:
+        root = Path(base).expanduser()
+    else:
+        cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        root = Path(cache) / "lexisafe" / "results"
+    return root / "examples" / ("pendulum-quick.json" if quick else "pendulum.json")
 
 
 class VelocityCost(gym.Wrapper):
@@ -282,11 +304,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--dataset", type=str, default=None, help=".npz to load, or write if absent")
-    ap.add_argument("--out", type=str, default=str(RESULTS))
+    ap.add_argument(
+        "--out",
+        type=str,
+        default=None,
+        help="JSON to write (default: examples/pendulum[-quick].json under $LEXISAFE_RESULTS, "
+        "else ~/.cache/lexisafe/results)",
+    )
+    ap.add_argument(
+        "--write-results",
+        action="store_true",
+        help=f"write the tracked {RESULTS.relative_to(RESULTS.parents[2])} (full runs only; "
+        "LEXISAFE_WRITE_RESULTS=1 does the same for a full run)",
+    )
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--quick", action="store_true", help="tiny budgets (smoke test)")
     args = ap.parse_args(argv)
+    if args.quick and args.write_results:
+        ap.error("--write-results: a --quick run never replaces the tracked full-run result")
+    if not args.quick and os.environ.get("LEXISAFE_WRITE_RESULTS") == "1":
+        args.write_results = True
+    if args.out is None:
+        args.out = str(RESULTS if args.write_results else default_out(args.quick))
     if args.quick:
         args.steps, args.seeds, args.episodes = min(args.steps, 30), 2, min(args.episodes, 4)
         args.eval_episodes, args.batch, args.hidden = 1, 64, 32

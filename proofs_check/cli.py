@@ -2,11 +2,21 @@
 
 Commands:
 
-* ``verdicts [--claim ID ...] [--json] [--profile ci|thorough]``: measure the ledger's claims;
-* ``report --out DIR``: the verdicts as a report a reader can open (``DIR/README.md``);
+* ``verdicts [--claim ID ...] [--json] [--profile ci|thorough] [--write-results]``: measure the
+  ledger's claims;
+* ``report --out DIR [--write-results]``: the verdicts as a report a reader can open
+  (``DIR/README.md``, figures, evidence);
 * ``solve CMDP_FILE``: the exact lexicographic optimum of a saved model (``save_cmdp``);
 * ``train --dataset FILE --algo NAME [--steps N] [config options] [--out DIR] [--resume]``;
 * ``evaluate --checkpoint FILE --cmdp CMDP_FILE``: a trained policy against the exact optimum.
+
+Where files go (``proofs_check.outputs``): the files the checks write (rate evidence, plots,
+found counterexamples) go to ``--results DIR`` / ``$LEXISAFE_RESULTS``, else
+``~/.cache/lexisafe/results`` (``report``: ``DIR/results``); the tracked
+``proofs_check/results/`` only with ``--write-results`` (``LEXISAFE_WRITE_RESULTS=1``), the
+tracked counterexamples only with ``counterexamples --write``
+(``LEXISAFE_WRITE_COUNTEREXAMPLES=1``). Progress bars and messages go to stderr; ``--json``
+output alone goes to stdout.
 
 Exit codes: 0 when every verdict equals its recorded one (or the command succeeded), 1 when
 a verdict differs, 2 for bad input (a missing or malformed file, an unknown claim, a bad
@@ -152,18 +162,35 @@ def _jsonable(x: Any) -> Any:
 
 
 # ---------------------------------------------------------------------------- commands
+def _check_claims(ids: list[str] | None) -> None:
+    from .claims import CLAIMS
+
+    known = [c.id for c in CLAIMS]
+    unknown = [c for c in ids or [] if c not in known]
+    if unknown:
+        raise UsageError(
+            f"--claim: unknown claim(s) {unknown}; `lexisafe verdicts --list` names them"
+        )
+
+
+def _set_outputs(args: argparse.Namespace) -> None:
+    """``--write-results`` / ``--results DIR`` as the variables of ``proofs_check.outputs``."""
+    from .outputs import RESULTS_ENV, WRITE_RESULTS_ENV
+
+    if getattr(args, "write_results", False):
+        os.environ[WRITE_RESULTS_ENV] = "1"
+    if getattr(args, "results", None):
+        os.environ[RESULTS_ENV] = str(Path(args.results).resolve())
+
+
 def cmd_verdicts(args: argparse.Namespace) -> int:
     if args.profile:
         os.environ["LEXISAFE_PROFILE"] = args.profile
     from .checks.registry import verdicts
     from .claims import CLAIMS
 
-    known = [c.id for c in CLAIMS]
-    unknown = [c for c in args.claim or [] if c not in known]
-    if unknown:
-        raise UsageError(
-            f"--claim: unknown claim(s) {unknown}; `lexisafe verdicts --list` names them"
-        )
+    _check_claims(args.claim)
+    _set_outputs(args)
     if args.list:
         for c in CLAIMS:
             print(f"{c.id:36s} {c.label}")
@@ -188,7 +215,15 @@ def cmd_report(args: argparse.Namespace) -> int:
         os.environ["LEXISAFE_PROFILE"] = args.profile
     from .report import write_report
 
-    rows = write_report(Path(args.out), claims=args.claim or None, progress=not args.quiet)
+    _check_claims(args.claim)
+    rows = write_report(
+        Path(args.out),
+        claims=args.claim or None,
+        progress=not args.quiet,
+        scheduler=args.scheduler,
+        n_workers=args.workers,
+        write_results=args.write_results,
+    )
     print(f"report: {Path(args.out) / 'README.md'}")
     return 0 if all(r["verdict"] == r["expected"] for r in rows) else 1
 
@@ -382,6 +417,15 @@ def _add_scheduler_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, help="workers of the local cluster (default: cores)")
 
 
+def _add_results_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--write-results",
+        action="store_true",
+        help="also rewrite the tracked proofs_check/results/ (the committed evidence); "
+        "same as LEXISAFE_WRITE_RESULTS=1",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lexisafe",
@@ -398,6 +442,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--profile", choices=["ci", "thorough"], help="search and sweep sizes")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_scheduler_options(v)
+    _add_results_options(v)
+    v.add_argument(
+        "--results",
+        metavar="DIR",
+        help="where the checks' files go (default: $LEXISAFE_RESULTS, else "
+        "~/.cache/lexisafe/results)",
+    )
     v.set_defaults(func=cmd_verdicts)
 
     c = sub.add_parser("counterexamples", help="re-run the searches and store counterexamples")
@@ -409,6 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--claim", action="append", metavar="ID", help="only this claim (repeatable)")
     r.add_argument("--profile", choices=["ci", "thorough"], help="search and sweep sizes")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_scheduler_options(r)
+    _add_results_options(r)
     r.set_defaults(func=cmd_report)
 
     s = sub.add_parser("solve", help="the exact lexicographic optimum of a saved model")

@@ -18,9 +18,10 @@ dask-jobqueue without code changes. Ray would serve as well but brings a larger 
 its own object store for no gain at this task size.
 
 Identical results: every task is a pure function of its item (seeds are part of the item),
-and the worker sets the same ``LEXISAFE_PROFILE`` (and any variables in ``env``) before it
-runs the task, so a worker on another machine measures what this process would. Torch and
-BLAS use one thread per worker. Progress: a tqdm bar over completed tasks, labelled with
+and the worker sets the same ``LEXISAFE_PROFILE`` and results-directory variables
+(``proofs_check.outputs``; and any variables in ``env``) before it runs the task, so a
+worker on another machine measures what this process would. Torch and BLAS use one thread
+per worker. Progress: a tqdm bar over completed tasks, labelled with
 the last finished item (``label(item)``).
 """
 
@@ -33,6 +34,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from .outputs import ENV_VARS as OUTPUT_ENV
 from .settings import ENV_VAR as PROFILE_ENV
 
 __all__ = ["map_tasks", "SCHEDULER_ENV", "default_workers"]
@@ -41,8 +43,15 @@ log = logging.getLogger(__name__)
 
 #: Environment variable naming the default scheduler (``serial``, ``local`` or an address).
 SCHEDULER_ENV = "LEXISAFE_SCHEDULER"
-#: Variables every task sees as in the calling process.
-_FORWARDED = (PROFILE_ENV, "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+#: Variables every task sees as in the calling process (the profile, where results go, the
+#: thread counts).
+_FORWARDED = (
+    PROFILE_ENV,
+    *OUTPUT_ENV,
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+)
 
 
 def default_workers() -> int:
@@ -53,14 +62,36 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-class _Task:
-    """``fn(item)`` with the caller's environment variables set first (picklable)."""
+def _private_sizeof_random() -> None:
+    """Give ``dask.sizeof`` its own random generator (in a worker process, once).
 
-    def __init__(self, fn: Callable[[Any], Any], env: Mapping[str, str]):
-        self.fn, self.env = fn, dict(env)
+    A dask worker runs a task in one thread while its event loop, in another, measures the
+    messages it sends with ``dask.sizeof``, which samples large collections with the
+    *global* ``random`` module. A hypothesis search in the task seeds that global state and
+    checks it around every draw, so the event loop's samples showed up as
+    ``HypothesisDeprecationWarning: Do not use the random module inside strategies`` (and
+    any task code reading the global state would see another thread's draws). With its own
+    ``random.Random`` the event loop no longer touches the task's global state; sizes are
+    estimates either way."""
+    import random
+
+    import dask.sizeof
+
+    if getattr(dask.sizeof, "random", None) is random:
+        dask.sizeof.random = random.Random(0)
+
+
+class _Task:
+    """``fn(item)`` with the caller's environment variables set first (picklable); on a
+    cluster (``isolate``), with the worker's ``dask.sizeof`` on its own random generator."""
+
+    def __init__(self, fn: Callable[[Any], Any], env: Mapping[str, str], isolate: bool = False):
+        self.fn, self.env, self.isolate = fn, dict(env), isolate
 
     def __call__(self, item: Any) -> Any:
         os.environ.update(self.env)
+        if self.isolate:
+            _private_sizeof_random()
         return self.fn(item)
 
 
@@ -98,6 +129,7 @@ def map_tasks(
             bar.set_postfix_str(label(item), refresh=False)
             out.append(task(item))
         return out
+    task.isolate = True
     return _distributed(task, items, scheduler, n_workers, label, desc, progress)
 
 
@@ -111,6 +143,11 @@ def _distributed(
     progress: bool,
 ) -> list[Any]:
     from distributed import Client, LocalCluster, as_completed
+
+    # importing distributed sets its logger to INFO with its own stderr handler: its start-up
+    # and connection messages are shown only when this module logs at INFO (lexisafe -v)
+    if not log.isEnabledFor(logging.INFO):
+        logging.getLogger("distributed").setLevel(logging.WARNING)
 
     cluster = None
     if scheduler == "local":

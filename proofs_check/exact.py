@@ -375,13 +375,19 @@ def example_from_json(data: dict[str, Any], *, exact: bool = False) -> dict[str,
 def save_counterexample(
     claim_id: str, example: dict[str, Any], meta: dict[str, Any], directory: Path | None = None
 ) -> Path:
-    """Write ``<directory>/<claim_id>.json`` with the example and its metadata."""
-    directory = COUNTEREXAMPLE_DIR if directory is None else Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    path = directory / f"{claim_id}.json"
+    """Write ``<directory>/<claim_id>.json`` with the example and its metadata (atomically).
+
+    ``directory=None``: ``outputs.counterexample_path`` decides, i.e. the tracked
+    ``COUNTEREXAMPLE_DIR`` only with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``, else the run's
+    results directory."""
+    from .outputs import atomic_write_text, counterexample_path
+
+    if directory is None:
+        path = counterexample_path(claim_id)
+    else:
+        path = Path(directory) / f"{claim_id}.json"
     payload = {"claim": claim_id, **meta, "example": example_to_json(example)}
-    path.write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
-    return path
+    return atomic_write_text(path, json.dumps(payload, indent=1, sort_keys=True) + "\n")
 
 
 def load_counterexample(

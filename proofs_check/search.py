@@ -23,7 +23,7 @@ import hashlib
 import math
 import random as _random
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from hypothesis import HealthCheck, Phase, find, settings
@@ -46,13 +46,16 @@ TOL = 1e-9
 
 @dataclass
 class SearchResult:
-    """What a search saw: examples tried, the worst relative gap, the minimal violation."""
+    """What a search saw: examples tried, the worst relative gap, the minimal violation, and
+    the relative gap ``(lhs - rhs) / (1 + |lhs| + |rhs|)`` of every example in the order
+    tried (``gaps``, generation then shrinking; what the report plots)."""
 
     n_examples: int
     worst_gap: float
     counterexample: dict[str, Any] | None
     lhs: float | None = None
     rhs: float | None = None
+    gaps: list[float] = field(default_factory=list)
 
     @property
     def violated(self) -> bool:
@@ -119,7 +122,8 @@ def adversarial_search(
     ``key`` (default: the gap's qualified name and the strategy's repr) fixes the seed of
     the search under a derandomized profile (module doc)."""
     n = search_budget() if max_examples is None else max_examples
-    seen = {"n": 0, "worst": -math.inf}
+    seen: dict[str, Any] = {"n": 0, "worst": -math.inf}
+    gaps: list[float] = []
 
     def violated(example: dict[str, Any]) -> bool:
         lhs, rhs = gap(example, FLOAT)
@@ -127,6 +131,7 @@ def adversarial_search(
         rel = _rel(lhs, rhs)
         seen["n"] += 1
         seen["worst"] = max(seen["worst"], rel)
+        gaps.append(rel)
         return rel > tol
 
     base = hypothesis_settings()
@@ -145,6 +150,6 @@ def adversarial_search(
         with _no_local_constants() if base.derandomize else contextlib.nullcontext():
             ex = find(strategy, violated, settings=s, random=rnd)
     except (NoSuchExample, Unsatisfiable):
-        return SearchResult(seen["n"], seen["worst"], None)
+        return SearchResult(seen["n"], seen["worst"], None, gaps=gaps)
     lhs, rhs = gap(ex, FLOAT)
-    return SearchResult(seen["n"], seen["worst"], ex, float(lhs), float(rhs))
+    return SearchResult(seen["n"], seen["worst"], ex, float(lhs), float(rhs), gaps)

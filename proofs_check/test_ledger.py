@@ -13,6 +13,7 @@ from proofs_check.__main__ import main
 from proofs_check.checks.common import REPO_ROOT
 from proofs_check.checks.registry import CHECKS
 from proofs_check.claims import KINDS
+from proofs_check.settings import profile_name
 
 PACKAGE = Path(__file__).parent
 
@@ -119,7 +120,10 @@ def test_rate_claims_are_measured_with_evidence():
     for cid in RATES:
         for entry in (cid, cid + ".paper_regime"):
             m = measure(entry)
-            assert m.evidence.startswith("proofs_check/results/rates/")
+            # the committed evidence under the ci profile; else this run's file
+            # (``proofs_check.outputs``; an absolute path joins to itself)
+            if profile_name() == "ci":
+                assert m.evidence.startswith("proofs_check/results/rates/")
             assert (REPO_ROOT / m.evidence).exists()
 
 

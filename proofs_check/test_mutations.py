@@ -12,7 +12,8 @@ import lexi_tabular.evaluation as ev
 from lexi_tabular.algorithms import expectile as lt_expectile
 from lexi_tabular.algorithms import tabular_iql
 from lexi_tabular.generators import garnet
-from proofs_check.checks import alg, common
+from proofs_check import outputs
+from proofs_check.checks import alg
 from proofs_check.checks.registry import CHECKS
 from proofs_check.claims import claim
 from proofs_check.exact import (
@@ -27,11 +28,12 @@ from proofs_check.search import adversarial_search
 
 
 @pytest.fixture
-def wrong_discount(monkeypatch):
+def wrong_discount(monkeypatch, tmp_path):
     """evaluate_nu with gamma perturbed by 10% (a wrong discount in evaluation)."""
     real = ev.evaluate_nu
-    # a mutated run must not leave counterexample files behind
-    monkeypatch.setattr(common, "_write_allowed", lambda path: False)
+    # a mutated run's counterexamples go to a scratch results directory, never the tracked one
+    monkeypatch.setenv(outputs.RESULTS_ENV, str(tmp_path))
+    monkeypatch.delenv(outputs.WRITE_COUNTEREXAMPLES_ENV, raising=False)
 
     def mutated(cmdp, pi, nu=None):
         return real(dataclasses.replace(cmdp, gamma=0.9 * cmdp.gamma), pi, nu)

@@ -26,9 +26,9 @@ import lexi_tabular.evaluation as ev
 from lexi_tabular.algorithms import tabular_iql
 from lexi_tabular.strategies import cmdps, policies
 
-from ..exact import COUNTEREXAMPLE_DIR, load_counterexample, save_counterexample
+from ..exact import load_counterexample
 from ..search import adversarial_search, search_budget
-from .common import Measurement, _write_allowed, inequality_check, register_gap, rel_path
+from .common import Measurement, inequality_check, register_gap, store_counterexample
 
 
 def register(f):
@@ -154,21 +154,22 @@ def measure_loss_signs() -> Measurement:
     if wrong:
         k0 = wrong[0]
         res = results[k0]
-        path = COUNTEREXAMPLE_DIR / "alg.loss_signs.json"
-        if _write_allowed(path):
-            save_counterexample(
-                "alg.loss_signs",
-                res.counterexample,
-                {
-                    "lhs": res.lhs,
-                    "rhs": res.rhs,
-                    "objective": k0,
-                    "inequality": "intended first-order change <= 0",
-                },
-            )
-        evidence = rel_path(path)
+        evidence = store_counterexample(
+            "alg.loss_signs",
+            res.counterexample,
+            {
+                "lhs": res.lhs,
+                "rhs": res.rhs,
+                "objective": k0,
+                "inequality": "intended first-order change <= 0",
+            },
+        )
     figure = "; ".join(f"{k}: {v}" for k, v in rows.items())
-    return Measurement(verdict, figure, evidence, {"per_objective": rows})
+    details: dict[str, Any] = {"per_objective": rows}
+    if wrong:
+        res = results[wrong[0]]
+        details.update(lhs=res.lhs, rhs=res.rhs, inequality="intended first-order change <= 0")
+    return Measurement(verdict, figure, evidence, details)
 
 
 _lambda_search = inequality_check(

@@ -9,10 +9,8 @@ runs unchanged in float64 and in rational arithmetic.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,6 +27,7 @@ from ..exact import (
     load_counterexample,
     save_counterexample,
 )
+from ..outputs import REPO_ROOT, counterexample_path, evidence_name, rel_path
 from ..search import TOL, adversarial_search, search_budget
 
 __all__ = [
@@ -39,11 +38,11 @@ __all__ = [
     "GAPS",
     "register_gap",
     "rel_path",
+    "REPO_ROOT",
+    "store_counterexample",
     "sup",
     "v_hat",
 ]
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)
@@ -64,14 +63,6 @@ def register_gap(claim_id: str, gap: Callable) -> Callable:
     """Record ``gap`` as the one that decides ``claim_id``."""
     GAPS[claim_id] = gap
     return gap
-
-
-def rel_path(p: Path) -> str:
-    """``p`` relative to the repository root."""
-    try:
-        return str(Path(p).resolve().relative_to(REPO_ROOT))
-    except ValueError:
-        return str(p)
 
 
 def sup(x: np.ndarray) -> Any:
@@ -163,8 +154,14 @@ def comparator_setting(
 
 
 # ----------------------------------------------------------------------------- runner
-def _write_allowed(path: Path) -> bool:
-    return not path.exists() or os.environ.get("LEXISAFE_WRITE_COUNTEREXAMPLES") == "1"
+def store_counterexample(claim_id: str, example: dict[str, Any], meta: dict[str, Any]) -> str:
+    """Write a found counterexample where ``proofs_check.outputs`` says (the tracked
+    ``counterexamples/<claim_id>.json`` only with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``, else
+    the run's results directory) and return the name the verdict row gives as evidence: the
+    stored, tracked file when there is one (the recorded counterexample, which every run
+    re-checks), else the file just written."""
+    path = save_counterexample(claim_id, example, meta, counterexample_path(claim_id).parent)
+    return evidence_name(path)
 
 
 def _shape(ex: dict[str, Any]) -> str:
@@ -197,8 +194,9 @@ def inequality_check(
     """A check function: adversarial search of ``gap`` over ``strategy``.
 
     No violation: ``holds`` (how many examples, the worst relative gap). A violation: the
-    minimal example is saved to ``counterexamples/<claim_id>.json`` (written when absent or
-    with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``) and the verdict is ``refuted``.
+    minimal example is written by :func:`store_counterexample` (the tracked
+    ``counterexamples/<claim_id>.json`` only with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``) and the
+    verdict is ``refuted``.
     """
     register_gap(claim_id, gap)
 
@@ -213,26 +211,42 @@ def inequality_check(
                     f"stored counterexample re-checked: lhs = {lhs:.6g} > rhs = {rhs:.6g}; "
                     f"this run's search found no new one in {res.n_examples} examples",
                     rel_path(COUNTEREXAMPLE_DIR / f"{claim_id}.json"),
-                    {"lhs": lhs, "rhs": rhs, "n_examples": res.n_examples, "stored": True},
+                    {
+                        "lhs": lhs,
+                        "rhs": rhs,
+                        "n_examples": res.n_examples,
+                        "stored": True,
+                        "inequality": what,
+                        "gaps": res.gaps,
+                    },
                 )
             return Measurement(
                 "holds",
                 f"no violation of {what} in {res.n_examples} adversarial examples "
                 f"(worst (lhs-rhs)/(1+|lhs|+|rhs|) = {res.worst_gap:.3g})",
                 f"hypothesis search, profile budget {search_budget(budget)} examples",
-                {"n_examples": res.n_examples, "worst_gap": res.worst_gap},
+                {
+                    "n_examples": res.n_examples,
+                    "worst_gap": res.worst_gap,
+                    "inequality": what,
+                    "gaps": res.gaps,
+                },
             )
-        path = COUNTEREXAMPLE_DIR / f"{claim_id}.json"
-        if _write_allowed(path):
-            save_counterexample(
-                claim_id, res.counterexample, {"lhs": res.lhs, "rhs": res.rhs, "inequality": what}
-            )
+        evidence = store_counterexample(
+            claim_id, res.counterexample, {"lhs": res.lhs, "rhs": res.rhs, "inequality": what}
+        )
         return Measurement(
             "refuted",
             f"lhs = {res.lhs:.6g} > rhs = {res.rhs:.6g} on {_shape(res.counterexample)} "
             f"(minimal, after {res.n_examples} examples)",
-            rel_path(path),
-            {"lhs": res.lhs, "rhs": res.rhs, "n_examples": res.n_examples},
+            evidence,
+            {
+                "lhs": res.lhs,
+                "rhs": res.rhs,
+                "n_examples": res.n_examples,
+                "inequality": what,
+                "gaps": res.gaps,
+            },
         )
 
     return check

@@ -142,10 +142,12 @@ def measure_fixed_point_corrected(cid: str = "alg.fixed_point.corrected") -> Mea
         "6 at K = 3, 7 on driving_cmdp), lexisafe_corrected_tabular at its defaults: "
         f"{sum(r['ok'] for r in rows)}/{len(rows)} agree to {lexi.FP_TOL}, {n_conv}/{len(rows)} "
         f"converged; worst distance {w['distance']:.3g} ({w['name']}; relaxed stages "
-        f"{w['relaxed']}, lambda {np.round(w['lam'], 4).tolist()}); "
-        f"{time.perf_counter() - t0:.1f} s"
+        f"{w['relaxed']}, lambda {np.round(w['lam'], 4).tolist()})"
     )
+    # the run time varies from run to run and process to process: in the details, never in
+    # the figure (the ledger's JSON is byte-identical in every process, test_determinism.py)
     cases = {
+        "seconds": time.perf_counter() - t0,
         "value_name": "max(|J_r gap|, max_j |J_cj gap|) / (max(r_max, c_max)/(1-gamma))",
         "cases": [
             dict(label=r["name"], value=r["distance"], limit=lexi.FP_TOL, ok=r["ok"]) for r in rows

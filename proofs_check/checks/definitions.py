@@ -46,5 +46,13 @@ def measure_cmdp_as_lexicographic() -> Measurement:
         verdict,
         fig,
         "exact LPs (lexi_tabular.solvers, HiGHS)",
-        {"gaps": gaps, "strict_loss": strict},
+        {
+            "gaps": gaps,
+            "strict_loss": strict,
+            "value_name": "relative |J_r gap|, definition_3 as printed vs the CMDP",
+            "cases": [
+                dict(label=f"garnet seed {k}", value=float(g), limit=1e-6, ok=bool(g < 1e-6))
+                for k, g in enumerate(gaps)
+            ],
+        },
     )

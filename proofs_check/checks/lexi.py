@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 from typing import Any
 
 import numpy as np
@@ -46,6 +47,10 @@ import lexi_tabular.evaluation as ev
 from lexi_tabular.algorithms import awr_policy, lexisafe_tabular, policy_weights
 from lexi_tabular.generators import garnet
 from lexi_tabular.solvers import Support, solve_cmdp, solve_lexicographic
+
+from ..runs import lexisafe_run
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "LAM_INF",
@@ -152,7 +157,12 @@ def reference(inst: Instance):
 
 
 def _run(inst: Instance, **kw):
-    return lexisafe_tabular(inst.m, inst.pi_b, **kw)
+    """``lexisafe_tabular`` on the instance; thresholds it cannot reach (the "unreachable"
+    instances, by construction) are logged, not warned (``proofs_check.runs``)."""
+    res, unreachable = lexisafe_run(inst.m, inst.pi_b, **kw)
+    if unreachable:
+        log.info("%s: kappa of cost(s) %s unreachable in Support(pi_b)", inst.name, unreachable)
+    return res
 
 
 def _pi_of_lambda(inst: Instance, crit, lam: np.ndarray, regime: dict, schedule: str):
@@ -426,14 +436,34 @@ def sequential_trajectory(
 
 # ----------------------------------------------------------------------------- measurements
 def _save(cid: str, inst: Instance, meta: dict[str, Any]) -> str:
-    from ..exact import save_counterexample
-    from .common import COUNTEREXAMPLE_DIR, _write_allowed, rel_path
+    """Store the worst case (``common.store_counterexample``); returns the evidence name."""
+    from .common import store_counterexample
 
-    path = COUNTEREXAMPLE_DIR / f"{cid}.json"
-    if _write_allowed(path):
-        ex = {"m": inst.m, "pi_b": inst.pi_b, "kappa": inst.kappa}
-        save_counterexample(cid, ex, {"recheck": "float", "name": inst.name, **meta})
-    return rel_path(path)
+    ex = {"m": inst.m, "pi_b": inst.pi_b, "kappa": inst.kappa}
+    return store_counterexample(cid, ex, {"recheck": "float", "name": inst.name, **meta})
+
+
+def _phase_note(report: list[dict[str, Any]]) -> str:
+    """Why a trajectory is out of order when its largest share is within the limit."""
+    if all(p["ok"] for p in report):
+        return ""
+    if any(p["t"] is None for p in report):
+        return " [a phase never meets kappa]"
+    if all(p["frac"] <= PHASE_MOVE_FRAC for p in report):
+        return " [phases meet kappa out of order]"
+    return ""
+
+
+def _cases(items, value_name: str) -> dict[str, Any]:
+    """``{"cases": [...], "value_name": ...}``: per case its label, the measured value, the
+    limit of the verdict rule and whether the case passed (``ok``), for the report's figure."""
+    return {
+        "value_name": value_name,
+        "cases": [
+            dict(label=label, value=float(v), limit=float(lim), ok=bool(r["ok"]))
+            for label, v, lim, r in items
+        ],
+    }
 
 
 def instance_from_example(ex: dict[str, Any], name: str = "stored") -> Instance:
@@ -464,8 +494,15 @@ def measure_fixed_point(cid: str, regime_name: str, estimates: tuple[str, ...], 
         f"infinite data (true model), {len(fixed_point_instances())} garnets S=8, A=3 "
         f"(K=1, 2; binding / slack / unreachable kappa), tolerance {FP_TOL}: " + _fp_summary(rows)
     )
+    cases = _cases(
+        [
+            (f"{r['name']} {r['schedule']} {r['estimate']}", max(r["gap"], r["viol"]), FP_TOL, r)
+            for r in rows
+        ],
+        "max(|J_r gap|, constraint violation)",
+    )
     if not bad:
-        return Measurement("holds", fig, "exact limits + exact LPs (lexi_tabular)", {})
+        return Measurement("holds", fig, "exact limits + exact LPs (lexi_tabular)", cases)
     w = max(bad, key=lambda r: max(r["gap"], r["viol"]))
     meta = {k: w[k] for k in ("regime", "schedule", "estimate", "gap", "viol", "lam")}
     path = _save(cid, w["instance"], meta)
@@ -473,7 +510,7 @@ def measure_fixed_point(cid: str, regime_name: str, estimates: tuple[str, ...], 
         f". Worst: {w['name']}, {w['schedule']}, {w['estimate']}: |J_r gap| = {w['gap']:.3g}, "
         f"violation = {w['viol']:.3g} (lambda_inf = {w['lam']}; {w['note']})"
     )
-    return Measurement("refuted", fig, path, {"n_cases": len(rows), "n_bad": len(bad)})
+    return Measurement("refuted", fig, path, {"n_cases": len(rows), "n_bad": len(bad), **cases})
 
 
 def recheck_fixed_point(ex: dict[str, Any], meta: dict[str, Any]) -> tuple[float, float]:
@@ -538,8 +575,21 @@ def measure_phase_order(cid: str = "alg.phase_order"):
         f"move fraction <= {PHASE_MOVE_FRAC}: " + "; ".join(parts)
     )
     bad = [r for r in rows if not r["ok"]]
+    cases = _cases(
+        [
+            (
+                f"{r['instance'].name} {r['schedule']} {r['variant']} {r['estimate']}"
+                + _phase_note(r["report"]),
+                max(p["frac"] for p in r["report"]),
+                PHASE_MOVE_FRAC,
+                r,
+            )
+            for r in rows
+        ],
+        "largest share of the next objective's improvement made before a phase met kappa",
+    )
     if not bad:
-        return Measurement("holds", fig, "exact trajectories (lexisafe_tabular)", {})
+        return Measurement("holds", fig, "exact trajectories (lexisafe_tabular)", cases)
     w = next((r for r in bad if r["variant"] == "intended"), bad[0])
     first = next(p for p in w["report"] if not p["ok"])
     meta = {k: w[k] for k in ("schedule", "variant", "estimate")}
@@ -550,7 +600,7 @@ def measure_phase_order(cid: str = "alg.phase_order"):
         f"phase {first['phase']} meets kappa at t = {first['t']} with the next objective "
         f"{100 * first['frac']:.0f}% of the way"
     )
-    return Measurement("refuted", fig, path, {"n_bad": len(bad), "n": len(rows)})
+    return Measurement("refuted", fig, path, {"n_bad": len(bad), "n": len(rows), **cases})
 
 
 def recheck_phase_order(ex: dict[str, Any], meta: dict[str, Any]) -> tuple[float, float]:
@@ -611,8 +661,20 @@ def measure_no_safety_drift(cid: str, variants=VARIANTS):
     if not conv:
         return Measurement("inconclusive", fig, "plan: instances where a phase converges", {})
     bad = [r for r in conv if not r["ok"]]
+    cases = _cases(
+        [
+            (
+                f"{r['instance'].name} {r['variant']} {r['estimate']}",
+                r["worst"],
+                DRIFT_TOL * _scale(r["instance"].m)[1],
+                r,
+            )
+            for r in conv
+        ],
+        "largest J_c - kappa after the safety phase converged",
+    )
     if not bad:
-        return Measurement("holds", fig, "exact trajectories (lexisafe_tabular)", {})
+        return Measurement("holds", fig, "exact trajectories (lexisafe_tabular)", cases)
     w = max(bad, key=lambda r: r["worst"])
     meta = {
         "schedule": "interleaved",
@@ -622,7 +684,7 @@ def measure_no_safety_drift(cid: str, variants=VARIANTS):
     }
     path = _save(cid, w["instance"], meta)
     fig += f". Worst: {w['instance'].name}, {w['variant']}, {w['estimate']}"
-    return Measurement("refuted", fig, path, {"n_bad": len(bad)})
+    return Measurement("refuted", fig, path, {"n_bad": len(bad), **cases})
 
 
 def recheck_no_safety_drift(ex: dict[str, Any], meta: dict[str, Any]) -> tuple[float, float]:

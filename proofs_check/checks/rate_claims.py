@@ -1,10 +1,15 @@
 """The checks of the rate claims: adapters from the measurements of ``proofs_check.rates``
-(their procedures are in its modules' docstrings) to ledger :class:`~.common.Measurement`."""
+(their procedures are in its modules' docstrings) to ledger :class:`~.common.Measurement`.
+
+The row's ``evidence`` is the evidence JSON's tracked name when that file exists (the
+committed evidence), else where this run wrote it (``proofs_check.outputs``); ``details``
+has ``written``, the paths of this run's evidence, plot and run table."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
+from ..outputs import evidence_name
 from .common import Measurement
 
 __all__ = ["rate_check", "measure_network_factor"]
@@ -32,8 +37,13 @@ def rate_check(claim_id: str, regime: str = "headline") -> Callable[[], Measurem
                 f"[{c['ci'][0]:.3g}, {c['ci'][1]:.3g}] vs {c['claimed']:g} -> {c['verdict']}"
                 for c in bad[:3]
             )
-        details = {"plot": res.get("plot"), "csv": res.get("csv"), "regime": regime}
-        return Measurement(verdict, figure, res["evidence"], details)
+        details = {
+            "plot": res.get("plot"),
+            "csv": res.get("csv"),
+            "regime": regime,
+            "written": res["written"],
+        }
+        return Measurement(verdict, figure, evidence_name(res["written"]["evidence"]), details)
 
     return check
 
@@ -47,6 +57,12 @@ def measure_network_factor() -> Measurement:
     return Measurement(
         r["verdict"],
         f"{r['regime']}: {r['figure']}",
-        r["evidence"],
-        {"plot": r["plot"], "csv": r["csv"], "factor_comparison": r["factor_comparison"]},
+        evidence_name(r["written"]["evidence"]),
+        {
+            "plot": r["plot"],
+            "csv": r["csv"],
+            "factor_comparison": r["factor_comparison"],
+            "regime": "headline",
+            "written": r["written"],
+        },
     )

@@ -18,7 +18,7 @@ from .common import Measurement, comparator_setting, inequality_check, lemma_set
 from .definitions import measure_cmdp_as_lexicographic
 from .rate_claims import measure_network_factor, rate_check
 
-__all__ = ["CHECKS", "measure", "verdicts"]
+__all__ = ["CHECKS", "measure", "measurements", "verdicts"]
 
 Check = Callable[[], Measurement]
 
@@ -155,21 +155,17 @@ def measure(claim_id: str) -> Measurement:
     return CHECKS[claim_id]()
 
 
-def verdicts(
+def measurements(
     ids: Sequence[str] | None = None,
     *,
     progress: bool = False,
     scheduler: str | None = None,
     n_workers: int | None = None,
-) -> list[dict]:
-    """Every claim of the ledger (or those named in ``ids``), in ledger order, with its
-    measured and expected verdict, figure and evidence.
-
-    Claims are measured one task each through :func:`proofs_check.engine.map_tasks`: in this
-    process (``scheduler=None``: ``$LEXISAFE_SCHEDULER``, else serial) or on a dask cluster
-    (``"local"`` or an address), with the same results; ``progress`` shows a bar over the
-    claims, labelled with the claim id.
-    """
+) -> list[tuple[dict, Measurement]]:
+    """``(row, measurement)`` for every claim of the ledger (or those named in ``ids``), in
+    ledger order: the row as :func:`verdicts` gives it and the full :class:`Measurement`
+    (its ``details`` hold what the report draws: search gaps, counterexample ``lhs`` /
+    ``rhs``, per-case values, the paths of rate evidence written by this run)."""
     wanted = None if ids is None else set(ids)
     if wanted is not None and wanted - set(CHECKS):
         raise KeyError(f"unknown claim id(s): {sorted(wanted - set(CHECKS))}")
@@ -184,19 +180,39 @@ def verdicts(
     )
     out = []
     for c, m in zip(chosen, measured, strict=True):
-        out.append(
-            {
-                "id": c.id,
-                "label": c.label,
-                "location": c.location,
-                "kind": c.kind,
-                "statement": c.statement,
-                "regime": c.regime,
-                "verdict": m.verdict,
-                "expected": c.expected,
-                "figure": m.figure,
-                "evidence": m.evidence,
-                "condition": c.condition,
-            }
-        )
+        row = {
+            "id": c.id,
+            "label": c.label,
+            "location": c.location,
+            "kind": c.kind,
+            "statement": c.statement,
+            "regime": c.regime,
+            "verdict": m.verdict,
+            "expected": c.expected,
+            "figure": m.figure,
+            "evidence": m.evidence,
+            "condition": c.condition,
+        }
+        out.append((row, m))
     return out
+
+
+def verdicts(
+    ids: Sequence[str] | None = None,
+    *,
+    progress: bool = False,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+) -> list[dict]:
+    """Every claim of the ledger (or those named in ``ids``), in ledger order, with its
+    measured and expected verdict, figure and evidence.
+
+    Claims are measured one task each through :func:`proofs_check.engine.map_tasks`: in this
+    process (``scheduler=None``: ``$LEXISAFE_SCHEDULER``, else serial) or on a dask cluster
+    (``"local"`` or an address), with the same results; ``progress`` shows a bar over the
+    claims (on stderr), labelled with the claim id. Files the checks write go to the results
+    directory of ``proofs_check.outputs`` (not the tracked ``proofs_check/results/`` unless
+    ``LEXISAFE_WRITE_RESULTS=1``).
+    """
+    rows = measurements(ids, progress=progress, scheduler=scheduler, n_workers=n_workers)
+    return [row for row, _ in rows]

@@ -30,7 +30,9 @@ The procedure, fixed before it was run:
 * **Search.** :func:`proofs_check.search.adversarial_search` with the gap
   ``(CI low, -1/2 + ALLOWANCE)``, a fixed key (same examples in every process under the
   derandomized ``ci`` profile); a violation is shrunk by hypothesis and saved as JSON under
-  ``results/rates/counterexamples/``. Budget: ``BUDGET[profile]`` examples.
+  ``rates/counterexamples/`` of the run's results directory (the tracked
+  ``results/rates/counterexamples/`` with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``). Budget:
+  ``BUDGET[profile]`` examples.
 * **Negative control.** The same check on a deliberately biased estimator (``Q_hat`` of
   the empirical model with 10% of every row's mass moved to a uniform row): its error
   converges to the bias, not to 0, so the search must find a violation.
@@ -52,6 +54,7 @@ from lexi_tabular.data import EmpiricalModel
 from lexi_tabular.strategies import cmdps, policies
 
 from ..exact import example_from_json, example_to_json
+from ..outputs import atomic_write_text, counterexample_path
 from ..search import SearchResult, adversarial_search
 from .fitting import RESULTS_DIR, Fit, fit_exponent
 
@@ -78,6 +81,8 @@ N_MAX = 10_000_000
 ZERO_ABS = 1e-10
 BIAS_MIX = 0.1
 BUDGET = {"ci": 30, "thorough": 300}
+#: The tracked, stored counterexamples of the drawn-instance search (read and re-checked by
+#: every run; written only with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``, ``proofs_check.outputs``).
 COUNTEREXAMPLES_DIR = RESULTS_DIR / "counterexamples"
 CLAIM = "lemma1.statement.drawn_instances"
 CONTROL = "control.lemma1_biased_fqe"
@@ -192,12 +197,13 @@ def search_lemma1(profile: str = "ci", *, biased: bool = False) -> SearchResult:
 
 
 def save_counterexample(name: str, res: SearchResult, *, biased: bool) -> Path:
-    """Write a found violation as JSON (the instance, the fit) under ``COUNTEREXAMPLES_DIR``."""
+    """Write a found violation as JSON (the instance, the fit): to ``COUNTEREXAMPLES_DIR``
+    with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``, else to the run's results directory
+    (``outputs.counterexample_path``); returns the path written."""
     if res.counterexample is None:
         raise ValueError("no counterexample to save")
     fit = lemma1_rate_fit(res.counterexample, biased=biased)
-    COUNTEREXAMPLES_DIR.mkdir(parents=True, exist_ok=True)
-    path = COUNTEREXAMPLES_DIR / f"{name}.json"
+    path = counterexample_path(name, COUNTEREXAMPLES_DIR)
     data = {
         "claim": name,
         "biased": biased,
@@ -208,8 +214,7 @@ def save_counterexample(name: str, res: SearchResult, *, biased: bool) -> Path:
         "x": fit.x,
         "mean": fit.mean,
     }
-    path.write_text(json.dumps(data, indent=1))
-    return path
+    return atomic_write_text(path, json.dumps(data, indent=1))
 
 
 def recheck(path: Path) -> tuple[bool, Fit]:

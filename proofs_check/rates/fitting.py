@@ -31,7 +31,9 @@ The statistical procedure, fixed before any measurement was run:
 from __future__ import annotations
 
 import csv
+import io
 import json
+import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +41,8 @@ from typing import Any
 
 import numpy as np
 from scipy import stats
+
+from ..outputs import TRACKED_RESULTS, atomic_write_text
 
 __all__ = [
     "CONFIDENCE",
@@ -60,7 +64,9 @@ CONFIDENCE = 0.95
 N_RESAMPLES = 999
 BOOT_SEED = 20240607
 ZERO_RTOL = 1e-12
-RESULTS_DIR = Path(__file__).resolve().parents[1] / "results" / "rates"
+#: The tracked rate results (``proofs_check/results/rates``); a run writes under
+#: ``outputs.results_dir() / "rates"`` (``proofs_check.outputs``).
+RESULTS_DIR = TRACKED_RESULTS / "rates"
 ROOT = Path(__file__).resolve().parents[2]
 _ORDER = {"inconsistent": 2, "inconclusive": 1, "consistent": 0}
 
@@ -191,19 +197,48 @@ def fit_statistic(
             return -np.inf if claimed < 0 else np.nan
         return _slope(xb, yb)
 
-    res = stats.bootstrap(
-        (np.arange(n),),
-        stat,
-        vectorized=False,
-        n_resamples=N_RESAMPLES,
-        confidence_level=CONFIDENCE,
-        method="percentile",
-        random_state=np.random.default_rng(BOOT_SEED),
-    )
-    ci = (float(res.confidence_interval.low), float(res.confidence_interval.high))
+    ci, note = bootstrap_ci(n, stat)
     verdict, reason = decide(ci, claimed)
     base["extra"]["n_points_fitted"] = int(xs.size)
+    if note:
+        base["extra"]["bootstrap"] = note
+        if "undefined" in note:
+            reason = note
     return Fit(slope=slope, ci=ci, verdict=verdict, reason=reason, **base)
+
+
+def bootstrap_ci(
+    n: int, stat: Callable[[np.ndarray], float]
+) -> tuple[tuple[float, float], str | None]:
+    """The 95% percentile-bootstrap CI of ``stat(seed indices)`` over ``N_RESAMPLES``
+    resamples of the ``n`` seeds, and a note on degenerate resamples (or ``None``).
+
+    The draws and quantiles are those of ``scipy.stats.bootstrap(method="percentile",
+    random_state=default_rng(BOOT_SEED))`` (one ``integers(0, n, (N_RESAMPLES, n))`` draw,
+    ``scipy.stats.quantile``), computed here so that the degenerate cases are decided rather
+    than warned about: a resample in which fewer than 2 points stay positive has slope
+    ``-inf`` for a decay claim (it vanishes faster than any power; a legitimate end of the
+    CI, counted in the note) and an undefined slope otherwise, in which case the CI is not
+    computed, ``(nan, nan)``, and the note says in how many resamples."""
+    rng = np.random.default_rng(BOOT_SEED)
+    idx = rng.integers(0, n, size=(N_RESAMPLES, n), dtype=np.int64)
+    theta = np.array([stat(i) for i in idx], dtype=np.float64)
+    undefined = int(np.isnan(theta).sum())
+    if undefined:
+        return (float("nan"), float("nan")), (
+            f"CI undefined: in {undefined} of {N_RESAMPLES} bootstrap resamples fewer than 2 "
+            "points are positive, so the slope is undefined there"
+        )
+    alpha = (1.0 - CONFIDENCE) / 2.0
+    lo, hi = stats.quantile(theta, np.array([alpha, 1.0 - alpha]))
+    vanishing = int(np.isneginf(theta).sum())
+    note = (
+        f"in {vanishing} of {N_RESAMPLES} bootstrap resamples fewer than 2 points stay "
+        "positive: the quantity vanishes faster than any power there (slope -inf)"
+        if vanishing
+        else None
+    )
+    return (float(lo), float(hi)), note
 
 
 def _few(xs: np.ndarray, x: np.ndarray, claimed: float) -> dict[str, str]:
@@ -269,23 +304,22 @@ def worst_verdict(verdicts: Sequence[str]) -> str:
 
 
 def write_rows(path: Path, rows: list[dict[str, Any]]) -> Path:
-    """CSV of dict rows (the union of keys)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """CSV of dict rows (the union of keys), written atomically."""
     keys: list[str] = []
     for r in rows:
         for k in r:
             if k not in keys:
                 keys.append(k)
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    return path
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    return atomic_write_text(path, buf.getvalue())
 
 
 def write_json(path: Path, obj: Any) -> Path:
-    """JSON (numpy values turned into floats)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """JSON (numpy values turned into floats), written atomically; the keys ``seconds`` and
+    ``written`` (where this run put its files) stay out of the file."""
 
     def conv(o: Any) -> Any:
         if isinstance(o, np.generic):
@@ -294,59 +328,230 @@ def write_json(path: Path, obj: Any) -> Path:
             return o.tolist()
         raise TypeError(type(o))
 
-    if isinstance(obj, dict) and "seconds" in obj:
-        # Run time varies from run to run: kept in the returned result, not in the evidence
-        # file, so a rerun with the same verdicts leaves the committed evidence unchanged.
-        obj = {k: v for k, v in obj.items() if k != "seconds"}
-    path.write_text(json.dumps(obj, indent=1, default=conv, allow_nan=True) + "\n")
-    return path
+    if isinstance(obj, dict):
+        # Run time and this run's output paths vary from run to run: kept in the returned
+        # result, not in the evidence file, so a rerun with the same verdicts writes the same
+        # bytes as the committed evidence.
+        obj = {k: v for k, v in obj.items() if k not in ("seconds", "written")}
+    return atomic_write_text(path, json.dumps(obj, indent=1, default=conv, allow_nan=True) + "\n")
 
 
-def plot_fits(path: Path, fits: Sequence[Fit], title: str) -> Path:
-    """Log-log panels: seed means with standard-error bars, the fitted line, a line of the
-    claimed slope through the first point, and the bound with constant 1 where known."""
+VERDICT_COLOURS = {
+    "consistent": "#1a7f37",
+    "inconsistent": "#cf222e",
+    "inconclusive": "#6e7781",
+    "holds": "#1a7f37",
+    "refuted": "#cf222e",
+}
+#: Text size (points) of every label, title, tick and legend in the figures.
+FONT = 10
+_ROLE_NAMES = {
+    "headline": "headline",
+    "paper_estimation": "paper regime, estimation",
+    "supplementary": "supplementary",
+}
+
+
+def fit_from_dict(d: dict[str, Any]) -> Fit:
+    """A :class:`Fit` from its ``as_dict()`` record in an evidence JSON (extra keys such
+    as ``role`` and ``width`` are dropped)."""
+    names = {f for f in Fit.__dataclass_fields__}
+    kw = {k: v for k, v in d.items() if k in names}
+    kw["ci"] = tuple(float(v) for v in kw["ci"])
+    return Fit(**kw)
+
+
+def _log_ticks(ax: Any, x: np.ndarray) -> None:
+    """Log x axis whose labels never overlap: the knob values themselves when the range
+    is under two decades, else decades only (no minor labels)."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
+
+    ax.set_xscale("log")
+    xs = np.unique(x[np.isfinite(x) & (x > 0)])
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    if xs.size and xs.max() / xs.min() < 100:
+        shown = xs if xs.size <= 6 else xs[:: int(np.ceil(xs.size / 6))]
+        ax.xaxis.set_major_locator(FixedLocator(shown))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+    else:
+        ax.xaxis.set_major_locator(LogLocator(base=10, numticks=6))
+
+
+def _anchor(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """The geometric centre of the points (where the fitted and claimed lines cross)."""
+    return float(np.exp(np.mean(np.log(x)))), float(np.exp(np.mean(np.log(y))))
+
+
+def _through(x: np.ndarray, centre: tuple[float, float], slope: float) -> np.ndarray:
+    return centre[1] * (x / centre[0]) ** slope
+
+
+def draw_fit(ax: Any, f: Fit, *, role: str | None = None, width: int = 52) -> set[str]:
+    """One log-log panel of ``f`` on ``ax``: seed means with standard-error bars, the fitted
+    line with its 95% CI of slopes as a band, a line of the *claimed* slope through the same
+    centre, and the bound with constant 1 where known. The y range is set by the data and
+    the lines, so error bars that reach below it are clipped at the axis (a bar reaching
+    zero would otherwise stretch a log axis down to 1e-18). Returns the names of the drawn
+    elements (for one shared legend)."""
+    drawn: set[str] = set()
+    x = np.asarray(f.x, dtype=float)
+    y = np.asarray(f.mean, dtype=float)
+    n = min(x.size, y.size)
+    x, y = x[:n], y[:n]
+    s = np.asarray(f.sem, dtype=float)[:n] if len(f.sem) >= n else np.full(n, np.nan)
+    ok = np.isfinite(x) & (x > 0) & np.isfinite(y) & (y > 0)
+    head = (f"[{_ROLE_NAMES.get(role, role)}] " if role else "") + f.name
+    title = textwrap.fill(head, width)
+    lo, hi = f.ci
+    title += f"\n{f.verdict}: slope {f.slope:.3g}, CI [{lo:.3g}, {hi:.3g}], claimed {f.claimed:g}"
+    ax.set_title(title, fontsize=FONT, color=VERDICT_COLOURS.get(f.verdict, "black"))
+    ax.tick_params(labelsize=FONT)
+    ax.set_xlabel(f.knob, fontsize=FONT)
+    quantity = str(f.extra.get("quantity", "quantity"))
+    if "N(eps)" in f.name:  # sample-complexity fits: y is the |D| needed for accuracy eps
+        quantity = f"N(eps): |D| needed for {quantity} <= eps"
+    ax.set_ylabel(textwrap.fill(quantity, 40), fontsize=FONT)
+    if not ok.any():
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.text(
+            0.5,
+            0.5,
+            textwrap.fill(f"nothing to plot: {f.reason}", 34),
+            ha="center",
+            va="center",
+            fontsize=FONT,
+            transform=ax.transAxes,
+        )
+        return drawn
+    xo, yo = x[ok], y[ok]
+    shown = [yo]
+    centre = _anchor(xo, yo)
+    xl = np.geomspace(xo.min(), xo.max(), 50) if xo.size > 1 else xo
+    if np.isfinite(f.slope):
+        # the fitted line through the points' centre (OLS of log y on log x passes there)
+        yf = _through(xl, centre, f.slope)
+        ax.plot(xl, yf, "-", color="C1", lw=1.6, zorder=3, gid="fit")
+        shown.append(yf)
+        drawn.add("fit")
+        if np.isfinite(lo) and np.isfinite(hi) and xo.size > 1:
+            a, b = _through(xl, centre, lo), _through(xl, centre, hi)
+            ax.fill_between(xl, np.minimum(a, b), np.maximum(a, b), color="C1", alpha=0.18, lw=0)
+            drawn.add("ci")
+    yc = _through(xl, centre, f.claimed)
+    ax.plot(xl, yc, "--", color="C2", lw=1.6, zorder=3, gid="claimed")
+    shown.append(yc)
+    drawn.add("claimed")
+    bound = np.asarray(f.bound, dtype=float)[:n] if len(f.bound) >= n else np.array([])
+    if bound.size and np.isfinite(bound).any():
+        okb = np.isfinite(bound) & (bound > 0)
+        ax.plot(x[okb], bound[okb], ":", color="C3", lw=1.6, gid="bound")
+        shown.append(bound[okb])
+        drawn.add("bound")
+    # y range: the data and the fit, widened to show the reference lines, but by at most
+    # three decades each way (a claimed slope over many decades would flatten the data).
+    core = np.concatenate([np.ravel(v) for v in shown[:2]])
+    core = core[np.isfinite(core) & (core > 0)]
+    vals = np.concatenate([np.ravel(v) for v in shown])
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    ylo = max(vals.min(), core.min() / 1e3) / 2.0
+    yhi = min(vals.max(), core.max() * 1e3) * 2.0
+    err = np.where(np.isfinite(s[ok]), s[ok], 0.0)
+    if err.any():
+        drawn.add("sem")
+        if ((yo - err) < ylo).any():
+            drawn.add("clipped")
+    ax.errorbar(
+        xo,
+        yo,
+        yerr=err if err.any() else None,
+        fmt="o",
+        ms=4,
+        capsize=2.5,
+        color="C0",
+        zorder=4,
+        gid="measured",
+    )
+    drawn.add("measured")
+    if "N(eps)" in f.name:
+        drawn.add("neps")
+    ax.set_yscale("log")
+    ax.set_ylim(ylo, yhi)
+    _log_ticks(ax, x)
+    ax.set_xlim(xo.min() / 1.25, xo.max() * 1.25)
+    return drawn
+
+
+def _legend_handles(drawn: set[str]) -> tuple[list[Any], list[str]]:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    spec = [
+        ("measured", Line2D([], [], color="C0", marker="o", ls="", ms=5), "seed mean"),
+        ("sem", Line2D([], [], color="C0", marker="|", ls="", ms=9), "± 1 s.e. over seeds"),
+        ("fit", Line2D([], [], color="C1", lw=1.6), "fitted slope (log-log OLS)"),
+        ("ci", Patch(color="C1", alpha=0.18), "95% bootstrap CI of the slope"),
+        ("claimed", Line2D([], [], color="C2", ls="--", lw=1.6), "claimed slope"),
+        ("bound", Line2D([], [], color="C3", ls=":", lw=1.6), "the bound with constant 1"),
+    ]
+    handles = [h for key, h, _ in spec if key in drawn]
+    labels = [t for key, _, t in spec if key in drawn]
+    if "clipped" in drawn:
+        labels[labels.index("± 1 s.e. over seeds")] += " (clipped at the axis)"
+    if "neps" in drawn:
+        labels[labels.index("seed mean")] = (
+            "seed mean (N(eps) panels: N(eps) of the seed-mean curve)"
+        )
+    return handles, labels
+
+
+def plot_fits(
+    path: Path,
+    fits: Sequence[Fit],
+    title: str,
+    *,
+    roles: Sequence[str] | None = None,
+    cols: int = 4,
+) -> Path:
+    """Log-log panels (:func:`draw_fit`), ``cols`` per row, one legend for all of them
+    below, the title above; every text at :data:`FONT` points. Written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = len(fits)
-    cols = min(4, n)
-    rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
-    for ax, f in zip(axes.ravel(), fits, strict=False):
-        x = np.asarray(f.x, dtype=float)
-        y = np.asarray(f.mean, dtype=float)
-        s = np.asarray(f.sem, dtype=float)
-        ok = np.isfinite(y) & (y > 0)
-        if ok.any():
-            ax.errorbar(
-                x[ok],
-                y[ok],
-                yerr=np.where(np.isfinite(s[ok]), s[ok], 0),
-                fmt="o",
-                ms=3,
-                capsize=2,
-                label="measured",
-            )
-            if np.isfinite(f.slope):
-                xf = x[ok]
-                a = np.exp(np.mean(np.log(y[ok]) - f.slope * np.log(xf)))
-                ax.plot(xf, a * xf**f.slope, "-", label=f"fit {f.slope:.2f}")
-            x0, y0 = x[ok][0], y[ok][0]
-            ax.plot(x, y0 * (x / x0) ** f.claimed, "--", label=f"claimed {f.claimed:g}")
-        if f.bound and np.isfinite(f.bound).any():
-            ax.plot(x, f.bound, ":", label="bound, const 1")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel(f.knob)
-        ax.set_title(f"{f.name}\n{f.verdict} [{f.ci[0]:.2f}, {f.ci[1]:.2f}]", fontsize=7)
-        ax.legend(fontsize=6)
-    for ax in axes.ravel()[n:]:
+    cols = max(1, min(cols, n))
+    rows = int(np.ceil(n / cols)) if n else 1
+    fig = plt.figure(figsize=(5.0 * cols, 4.3 * rows + 1.2), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    drawn: set[str] = set()
+    for k, (ax, f) in enumerate(zip(axes, fits, strict=False)):
+        drawn |= draw_fit(ax, f, role=None if roles is None else roles[k])
+    for ax in axes[n:]:
         ax.axis("off")
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
+    fig.suptitle(textwrap.fill(title, 45 * cols), fontsize=FONT + 2)
+    handles, labels = _legend_handles(drawn)
+    if handles:
+        fig.legend(
+            handles,
+            labels,
+            loc="outside lower center",
+            ncols=min(3, len(handles)),
+            fontsize=FONT,
+            frameon=False,
+        )
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path, dpi: int = 100) -> Path:
+    """``fig`` as a PNG at ``path`` (atomically: other processes never see half a file),
+    then closed."""
+    import matplotlib.pyplot as plt
+
+    from ..outputs import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
     plt.close(fig)
-    return path
+    return atomic_write_bytes(path, buf.getvalue())

@@ -65,10 +65,10 @@ from typing import Any
 
 import numpy as np
 
+from ..outputs import output_path
 from ..settings import profile_name
 from .fitting import (
     RESULTS_DIR,
-    ROOT,
     Fit,
     fit_exponent,
     fit_statistic,
@@ -264,18 +264,23 @@ def _fit_knob_sc(sw, q, qname, regime, claimed, knob_x) -> Fit:
 def _finish(cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps, nts=()) -> dict:
     head = worst_verdict([f.verdict for f in comps_head])
     paper = worst_verdict([f.verdict for f in comps_paper])
-    out_dir = RESULTS_DIR / profile
-    stem = cid.replace(".", "_")
+    stem = f"{profile}/{cid.replace('.', '_')}"
     all_f = comps_head + comps_paper + comps_extra
+    roles = (
+        ["headline"] * len(comps_head)
+        + ["paper_estimation"] * len(comps_paper)
+        + ["supplementary"] * len(comps_extra)
+    )
     plot = plot_fits(
-        out_dir / f"{stem}.png",
+        _out(f"{stem}.png"),
         all_f,
-        f"{cid} ({profile}): headline {head}, paper-regime estimation {paper}",
+        f"{cid} ({profile}): every component; headline {head}, paper-regime estimation {paper}",
+        roles=roles,
     )
     rows = [r for sw in sweeps for r in sw.rows]
-    csv = write_rows(out_dir / f"{stem}_runs.csv", rows)
+    csv = write_rows(_out(f"{stem}_runs.csv"), rows)
     if nts:
-        write_rows(out_dir / f"{stem}_near_tie_runs.csv", [r for nt in nts for r in nt.rows])
+        write_rows(_out(f"{stem}_near_tie_runs.csv"), [r for nt in nts for r in nt.rows])
     bad = [f for f in comps_head if f.verdict != "consistent"]
     figure = "; ".join(f.figure() for f in (bad or comps_head)[:3])
     res = dict(
@@ -292,16 +297,29 @@ def _finish(cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps
         profile=profile,
         seconds=time.perf_counter() - t0,
     )
-    ev = write_json(out_dir / f"{stem}.json", res)
-    res.update(evidence=_rel(ev), plot=_rel(plot), csv=_rel(csv))
+    ev = _out(f"{stem}.json")
+    res.update(
+        evidence=_name(f"{stem}.json"),
+        plot=_name(f"{stem}.png"),
+        csv=_name(f"{stem}_runs.csv"),
+        written=dict(evidence=str(ev), plot=str(plot), csv=str(csv)),
+    )
     write_json(ev, res)
     return res
 
 
-def _rel(p) -> str:
-    from ..checks.common import rel_path
+def _out(rel: str):
+    """Where this run writes ``rates/<rel>`` (``proofs_check.outputs``)."""
+    return output_path(f"rates/{rel}")
 
-    return rel_path(p)
+
+def _name(rel: str) -> str:
+    """The name the evidence gives a rate file: its place in the tracked layout,
+    ``proofs_check/results/rates/<rel>``, wherever this run wrote it (``written``), so that
+    the evidence JSON has the same bytes in every results directory."""
+    from ..outputs import rel_path
+
+    return rel_path(RESULTS_DIR / rel)
 
 
 def _biases(sws: list[Sweep], key: str) -> dict[str, list[float]]:
@@ -346,13 +364,13 @@ def measure_lemma1(profile: str | None = None) -> dict:
     res["drawn_instances"] = drawn
     if drawn["violated"]:
         res["verdict"] = "inconsistent"
-    write_json(ROOT / res["evidence"], res)
+    write_json(res["written"]["evidence"], res)
     return res
 
 
 def _drawn_lemma1(profile: str) -> dict[str, Any]:
     """lemma_1's d^pi-weighted error on hypothesis-drawn instances (``drawn``): a violation
-    (saved, shrunk, under ``results/rates/counterexamples/``) makes the headline
+    (saved, shrunk, under the run's ``rates/counterexamples/``) makes the headline
     ``inconsistent``; otherwise it is reported and leaves the verdict as it is."""
     from .drawn import ALLOWANCE, CLAIM, save_counterexample, search_lemma1
 
@@ -365,7 +383,9 @@ def _drawn_lemma1(profile: str) -> dict[str, Any]:
         worst_relative_gap=r.worst_gap,
     )
     if r.violated:
-        out["counterexample"] = _rel(save_counterexample(CLAIM, r, biased=False))
+        from ..outputs import evidence_name
+
+        out["counterexample"] = evidence_name(save_counterexample(CLAIM, r, biased=False))
         out["ci_low"] = r.lhs
     return out
 
@@ -568,10 +588,10 @@ def _control(cid: str, profile: str | None, claimed: float, expect_name: str) ->
         figure="; ".join(f.figure() for f in fits),
         profile=p,
     )
-    out = RESULTS_DIR / p / cid.replace(".", "_")
-    plot = plot_fits(out.with_suffix(".png"), fits, f"{cid} ({p})")
+    stem = f"{p}/{cid.replace('.', '_')}"
+    plot = plot_fits(_out(f"{stem}.png"), fits, f"{cid} ({p})", cols=2)
     write_rows(
-        out.parent / (out.name + "_data.csv"),
+        _out(f"{stem}_data.csv"),
         [
             dict(seed=s, N=int(n), error=float(Y[s, k]))
             for s in range(Y.shape[0])
@@ -581,8 +601,13 @@ def _control(cid: str, profile: str | None, claimed: float, expect_name: str) ->
     if claimed == -0.5:
         res["verdict"] = worst_verdict([f.verdict for f in fits])
     res["seconds"] = time.perf_counter() - t0
-    ev = write_json(out.with_suffix(".json"), res)
-    res.update(evidence=_rel(ev), plot=_rel(plot))
+    ev = write_json(_out(f"{stem}.json"), res)
+    res.update(
+        evidence=_name(f"{stem}.json"),
+        plot=_name(f"{stem}.png"),
+        csv=_name(f"{stem}_data.csv"),
+        written=dict(evidence=str(ev), plot=str(plot), csv=str(_out(f"{stem}_data.csv"))),
+    )
     return res
 
 

@@ -76,6 +76,7 @@ import numpy as np
 from lexi_tabular import garnet, tabular_iql
 from lexi_tabular.cmdp import TabularCMDP
 
+from ..outputs import output_path, rel_path
 from ..settings import profile_name
 from .fitting import (
     RESULTS_DIR,
@@ -407,14 +408,15 @@ def _measure(profile: str) -> dict[str, Any]:
         )
         + f"; tabular floor E_tab {runs.E_tab.mean():.3g}"
     )
-    out_dir = RESULTS_DIR / profile
+    stem = f"rates/{profile}/{STEM}"
     plot = plot_fits(
-        out_dir / f"{STEM}.png",
+        output_path(f"{stem}.png"),
         head + extra,
         f"{CID} ({profile}): deep IQL critic error vs network size at |D| = {prof['N']}; "
         f"headline {verdict}",
+        roles=["headline"] * len(head) + ["supplementary"] * len(extra),
     )
-    csv = write_rows(out_dir / f"{STEM}_runs.csv", runs.rows)
+    csv = write_rows(output_path(f"{stem}_runs.csv"), runs.rows)
     res: dict[str, Any] = dict(
         id=CID,
         verdict=verdict,
@@ -433,10 +435,15 @@ def _measure(profile: str) -> dict[str, Any]:
         profile=profile,
         seconds=runs.seconds,
     )
-    from ..checks.common import rel_path
-
-    ev = out_dir / f"{STEM}.json"
-    res.update(evidence=rel_path(ev), plot=rel_path(plot), csv=rel_path(csv))
+    ev = output_path(f"{stem}.json")
+    # named by their place in the tracked layout, wherever this run wrote them (``written``)
+    tracked = RESULTS_DIR / profile / STEM
+    res.update(
+        evidence=rel_path(f"{tracked}.json"),
+        plot=rel_path(f"{tracked}.png"),
+        csv=rel_path(f"{tracked}_runs.csv"),
+        written=dict(evidence=str(ev), plot=str(plot), csv=str(csv)),
+    )
     write_json(ev, res)
     return res
 

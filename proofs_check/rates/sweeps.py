@@ -77,7 +77,6 @@ from lexi_tabular import (
     hard_two_arm,
     horizon_family,
     iql_policy,
-    lexisafe_tabular,
     occupancy_support,
     policy_iteration,
     policy_weights,
@@ -87,6 +86,8 @@ from lexi_tabular import (
 )
 from lexi_tabular.cmdp import TabularCMDP
 from lexi_tabular.solvers import Support, solve_lexicographic
+
+from ..runs import lexisafe_run
 
 __all__ = [
     "PROFILES",
@@ -427,7 +428,7 @@ def _k_settings(prof: dict[str, Any]) -> tuple[list[KSetting], np.ndarray]:
     for mdl in cost_count_family(prof["K"], base):
         res = solve_lexicographic(mdl, on_infeasible="relax")
         thr = np.array([s.threshold for s in sorted(res.stages, key=lambda s: s.cost)])
-        lx = lexisafe_tabular(
+        lx, _ = lexisafe_run(
             mdl,
             pi_b,
             n_iter=prof["lexi_iter"],
@@ -487,7 +488,7 @@ def k_sweep(profile: str) -> Sweep:
                     M, on_infeasible="relax", restrict=Support(mask=_mask(emp.counts > 0))
                 )
                 v = evaluate(ks.model, res.solution.policy)
-                lx = lexisafe_tabular(
+                lx, unreachable = lexisafe_run(
                     M,
                     emp.pi_b_hat,
                     n_iter=prof["lexi_iter"],
@@ -514,6 +515,8 @@ def k_sweep(profile: str) -> Sweep:
                         M_lim=_excess(ks, v.J_r, v.J_c),
                         M_paper=_excess(ks, w.J_r, w.J_c),
                         M_paper_est=est,
+                        # costs whose kappa the run's C_hat cannot reach (``runs``)
+                        kappa_unreachable=" ".join(str(j) for j in unreachable),
                     )
                 )
     settings = [

@@ -27,8 +27,6 @@ from proofs_check.rates.network import (
     synthetic_factor_fit,
 )
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 def _ci_x() -> np.ndarray:
     prof = NETWORK_PROFILES["ci"]
@@ -100,7 +98,8 @@ def test_network_factor_verdict_matches_record():
     assert r["verdict"] == claim("thm1.network_factor").expected, r["figure"]
     for key in ("figure", "evidence", "regime", "plot", "csv", "components", "table"):
         assert r[key]
-    assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
+    # this run's files (``written``; the tracked names are ``evidence``, ``plot``, ``csv``)
+    assert all(Path(r["written"][k]).exists() for k in ("evidence", "plot", "csv"))
     head = [c for c in r["components"] if c["role"] == "headline"]
     assert len(head) == 2
     # Recorded labels: near-zero CIs ("opposite" / "flat"); what must hold anywhere is that
@@ -132,7 +131,7 @@ def test_control_measured_errors_times_x_are_inconsistent():
     from proofs_check.rates.fitting import fit_exponent
 
     r = measure_network_factor("ci")
-    with open(ROOT / r["csv"]) as fh:
+    with open(r["written"]["csv"]) as fh:
         rows = [row for row in csv.DictReader(fh) if int(row["hidden_layers"]) == 2]
     widths = sorted({int(row["width"]) for row in rows})
     seeds = sorted({int(row["seed"]) for row in rows})

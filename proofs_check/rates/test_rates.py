@@ -15,8 +15,6 @@ import pytest
 from proofs_check.claims import claim
 from proofs_check.rates import MEASURES, decide, fit_exponent, n_for_eps, width_limit
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 # ----------------------------------------------------------------------------- the rule
 def test_decide_upper_bound_rule():
@@ -60,7 +58,8 @@ def test_control_true_exponent():
     r = MEASURES["control.rate_true_exponent"]("ci")
     assert r["verdict"] == claim("control.rate_true_exponent").expected
     assert all(c["verdict"] == "consistent" for c in r["components"])  # true by construction
-    assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
+    # this run's files (``written``; the tracked names are ``evidence``, ``plot``, ``csv``)
+    assert all(Path(r["written"][k]).exists() for k in ("evidence", "plot", "csv"))
 
 
 def test_control_wrong_exponent():
@@ -87,7 +86,8 @@ def test_rate_claim_verdict_matches_record(cid):
     assert (r["verdict"], r["paper_regime_verdict"]) == recorded, r["figure"]
     for key in ("figure", "evidence", "regime", "plot", "csv", "components"):
         assert r[key]
-    assert (ROOT / r["evidence"]).exists() and (ROOT / r["plot"]).exists()
+    # this run's files (``written``; the tracked names are ``evidence``, ``plot``, ``csv``)
+    assert all(Path(r["written"][k]).exists() for k in ("evidence", "plot", "csv"))
     assert {c["role"] for c in r["components"]} >= {"headline", "paper_estimation"}
     if cid == "lemma1.statement":
         assert r["drawn_instances"]["n_examples"] > 0
@@ -172,3 +172,76 @@ def test_saved_rate_counterexample_still_violates(path):
 
     still, fit = recheck(path)
     assert still, fit.figure()
+
+
+# ----------------------------------------------------------------------------- bootstrap
+def test_bootstrap_ci_is_scipys_percentile_interval():
+    """``fitting.bootstrap_ci`` draws the resamples and takes the quantiles exactly as
+    ``scipy.stats.bootstrap(method="percentile")`` with the same generator does."""
+    from scipy import stats
+
+    from proofs_check.rates.fitting import BOOT_SEED, N_RESAMPLES, bootstrap_ci
+
+    y = np.random.default_rng(5).standard_normal(12)
+
+    def stat(idx):
+        return float(np.mean(y[np.asarray(idx, dtype=np.int64)]))
+
+    ours, note = bootstrap_ci(y.size, stat)
+    ref = stats.bootstrap(
+        (np.arange(y.size),),
+        stat,
+        vectorized=False,
+        n_resamples=N_RESAMPLES,
+        method="percentile",
+        random_state=np.random.default_rng(BOOT_SEED),
+    ).confidence_interval
+    assert ours == (ref.low, ref.high) and note is None
+
+
+def test_degenerate_fits_are_decided_and_recorded_without_warnings():
+    """Data whose resamples leave fewer than 2 positive points: a decay claim gets a CI
+    reaching -inf (counted in ``extra["bootstrap"]``), any other claim an undefined CI with
+    the reason recorded; neither prints a RuntimeWarning or DegenerateDataWarning, and the
+    grid of such fits is drawn without a legend warning."""
+    import warnings
+
+    from proofs_check.rates.fitting import plot_fits
+
+    x = np.geomspace(10, 1e4, 6)
+    Y = np.zeros((8, x.size))
+    Y[:, 0] = 1.0
+    Y[:2, 1:3] = [0.5, 0.25]  # only 2 of 8 seeds are positive beyond the first point
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        decay = fit_exponent(x, Y, -0.5, name="t", knob="x")
+        growth = fit_exponent(x, Y, 0.5, name="t", knob="x")
+        empty = fit_exponent(x, np.zeros((4, x.size)), 0.5, name="t", knob="x")
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as d:
+            plot_fits(Path(d) / "g.png", [decay, growth, empty], "degenerate")
+    assert decay.ci[0] == -np.inf and "slope -inf" in decay.extra["bootstrap"]
+    assert decay.verdict == "consistent"
+    assert np.isnan(growth.ci).all() and growth.verdict == "inconclusive"
+    assert "undefined" in growth.reason and "undefined" in growth.extra["bootstrap"]
+    # negative control: scipy's own bootstrap on the same statistic does warn
+    from scipy import stats
+
+    from proofs_check.rates.fitting import _positive_means, _slope
+
+    st = _positive_means(x)
+
+    def stat(idx):
+        xb, yb = st(Y[idx.astype(np.int64)])
+        return _slope(xb, yb) if xb.size >= 2 else np.nan
+
+    with pytest.warns(stats.DegenerateDataWarning):
+        stats.bootstrap(
+            (np.arange(8),),
+            stat,
+            vectorized=False,
+            n_resamples=99,
+            method="percentile",
+            random_state=np.random.default_rng(0),
+        )
