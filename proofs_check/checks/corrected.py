@@ -19,7 +19,6 @@ distance is <= ``lexi.FP_TOL`` (1e-3); else ``refuted`` with the worst case save
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 from typing import Any
@@ -29,7 +28,7 @@ import numpy as np
 import lexi_tabular.evaluation as ev
 from lexi_tabular.algorithms import lexisafe_corrected_tabular
 from lexi_tabular.generators import driving_cmdp, garnet
-from lexi_tabular.solvers import Support, solve_cmdp, solve_lexicographic
+from lexi_tabular.solvers import Support, solve_lexicographic
 
 from . import lexi
 from .common import Measurement, store_counterexample
@@ -43,45 +42,17 @@ __all__ = [
 ]
 
 
-def _behaviour(S: int, A: int, seed: int) -> np.ndarray:
-    """The behaviour recipe of ``lexi.fixed_point_instances``: Dirichlet, one action removed
-    per state."""
-    rng = np.random.default_rng(1000 + seed)
-    pi = rng.dirichlet(np.ones(A), size=S)
-    pi[np.arange(S), rng.integers(0, A, size=S)] = 0.0
-    return pi / pi.sum(axis=1, keepdims=True)
-
-
-def _kappa_cases(m0, pi_b: np.ndarray, prefix: str) -> list[tuple[lexi.Instance, tuple | None]]:
-    """The kappa recipe of ``lexi.fixed_point_instances`` (binding / slack / unreachable)."""
-    K = m0.K
-    sup = Support(pi_b=pi_b)
-    lo = np.array(
-        [solve_cmdp(m0, maximize=j, constraints={}, restrict=sup).J_c[j] for j in range(K)]
-    )
-    hi = np.asarray(solve_cmdp(m0, maximize="reward", constraints={}, restrict=sup).J_c)
-    span = np.maximum(hi - lo, 0.1)
-    kaps = {
-        "binding": lo + 0.5 * span,
-        "slack": hi + 0.25 * span,
-        "unreachable": np.where(np.arange(K) == 0, lo - 0.25 * span, lo + 0.5 * span),
-    }
-    return [
-        (lexi.Instance(f"{prefix} {label}", dataclasses.replace(m0, kappa=k), pi_b), None)
-        for label, k in kaps.items()
-    ]
-
-
 @functools.cache
 def corrected_instances() -> tuple[tuple[lexi.Instance, tuple | None], ...]:
     """``(instance, order)`` of every case (module doc); ``order`` None = ``range(K)``."""
     out = [(inst, None) for inst in lexi.fixed_point_instances()]
     for seed in (0, 1):
         m0 = garnet(8, 3, 3, 3, 0.9, rng=seed)
-        out += _kappa_cases(m0, _behaviour(8, 3, seed), f"garnet(K=3, seed={seed})")
+        cases = lexi.kappa_cases(m0, lexi.behaviour(8, 3, seed), f"garnet(K=3, seed={seed})")
+        out += [(inst, None) for inst in cases]
     d = driving_cmdp()
-    pb = _behaviour(d.S, d.A, 0)
-    out += _kappa_cases(d, pb, "driving(pi_b Dirichlet)")
+    pb = lexi.behaviour(d.S, d.A, 0)
+    out += [(inst, None) for inst in lexi.kappa_cases(d, pb, "driving(pi_b Dirichlet)")]
     for name, p in (("Dirichlet", pb), ("uniform", np.full((d.S, d.A), 1.0 / d.A))):
         for order in ((0, 1), (1, 0)):
             inst = lexi.Instance(

@@ -60,6 +60,8 @@ __all__ = [
     "PHASE_MOVE_FRAC",
     "Instance",
     "fixed_point_instances",
+    "behaviour",
+    "kappa_cases",
     "trajectory_instances",
     "reference",
     "limit_policy",
@@ -106,7 +108,7 @@ class Instance:
         return np.asarray(self.m.kappa, dtype=np.float64)
 
 
-def _behaviour(S: int, A: int, seed: int) -> np.ndarray:
+def behaviour(S: int, A: int, seed: int) -> np.ndarray:
     """A Dirichlet behaviour policy with one action per state removed (a strict support)."""
     rng = np.random.default_rng(1000 + seed)
     pi = rng.dirichlet(np.ones(A), size=S)
@@ -121,31 +123,37 @@ def _scale(m) -> tuple[float, float]:
     return max(r_max, 1e-12) / (1 - m.gamma), max(c_max, 1e-12) / (1 - m.gamma)
 
 
+def kappa_cases(m0, pi_b: np.ndarray, prefix: str) -> list[Instance]:
+    """``m0`` with thresholds binding (midway between the in-support least cost and the cost
+    of the in-support reward optimum), slack (above the latter) and unreachable (cost 0
+    below its least value), named ``f"{prefix} {case}"``."""
+    K = m0.K
+    sup_ = Support(pi_b=pi_b)
+    lo = np.array(
+        [solve_cmdp(m0, maximize=j, constraints={}, restrict=sup_).J_c[j] for j in range(K)]
+    )
+    hi = np.asarray(solve_cmdp(m0, maximize="reward", constraints={}, restrict=sup_).J_c)
+    span = np.maximum(hi - lo, 0.1)
+    kaps = {
+        "binding": lo + 0.5 * span,
+        "slack": hi + 0.25 * span,
+        "unreachable": np.where(np.arange(K) == 0, lo - 0.25 * span, lo + 0.5 * span),
+    }
+    return [
+        Instance(f"{prefix} {label}", dataclasses.replace(m0, kappa=kap), pi_b)
+        for label, kap in kaps.items()
+    ]
+
+
 @functools.cache
 def fixed_point_instances() -> tuple[Instance, ...]:
-    """Garnets (S=8, A=3, branching 3, gamma=0.9), K = 1 and K = 2, behaviour with one
-    action removed per state; thresholds binding (midway between the in-support least cost
-    and the cost of the in-support reward optimum), slack (above the latter) and
-    unreachable (below the least cost)."""
+    """Garnets (S=8, A=3, branching 3, gamma=0.9), K = 1 and K = 2, ``behaviour`` (one
+    action removed per state), each with ``kappa_cases``' three thresholds."""
     out = []
     for K, seeds in ((1, (0, 1)), (2, (0, 1))):
         for seed in seeds:
             m0 = garnet(8, 3, 3, K, 0.9, rng=seed)
-            pi_b = _behaviour(8, 3, seed)
-            sup_ = Support(pi_b=pi_b)
-            lo = np.array(
-                [solve_cmdp(m0, maximize=j, constraints={}, restrict=sup_).J_c[j] for j in range(K)]
-            )
-            hi = np.asarray(solve_cmdp(m0, maximize="reward", constraints={}, restrict=sup_).J_c)
-            span = np.maximum(hi - lo, 0.1)
-            kaps = {
-                "binding": lo + 0.5 * span,
-                "slack": hi + 0.25 * span,
-                "unreachable": np.where(np.arange(K) == 0, lo - 0.25 * span, lo + 0.5 * span),
-            }
-            for label, kap in kaps.items():
-                m = dataclasses.replace(m0, kappa=kap)
-                out.append(Instance(f"garnet(K={K}, seed={seed}) {label}", m, pi_b))
+            out += kappa_cases(m0, behaviour(8, 3, seed), f"garnet(K={K}, seed={seed})")
     return tuple(out)
 
 
@@ -344,7 +352,7 @@ def _traj_instance(K: int, seed: int) -> Instance:
     limit ``pi_b exp(-beta_c A^c_j)`` on the states of D (0.9 min of both if that is not
     lower)."""
     m0 = garnet(8, 3, 3, K, 0.9, rng=10 + seed)
-    pi_b = _behaviour(8, 3, 10 + seed)
+    pi_b = behaviour(8, 3, 10 + seed)
     J_u = ev.evaluate(m0, pi_b).J_c
     crit = lexisafe_tabular(dataclasses.replace(m0, kappa=J_u), pi_b, n_iter=1, lambda_lr=0.0)
     d_s = ev.occupancy(m0, pi_b).sum(axis=1)
