@@ -47,10 +47,10 @@ from .rates.fitting import (
     FONT,
     VERDICT_COLOURS,
     Fit,
-    _legend_handles,
     draw_fit,
     fit_from_dict,
     save_figure,
+    shared_legend,
 )
 from .search import TOL
 
@@ -197,16 +197,7 @@ def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Pa
         drawn |= draw_fit(ax, f)
     for ax in axes[len(fits) :]:
         ax.axis("off")
-    handles, labels = _legend_handles(drawn)
-    if handles:
-        bottom.legend(
-            handles,
-            labels,
-            loc="outside lower center",
-            ncols=min(3, len(handles)),
-            fontsize=FONT,
-            frameon=False,
-        )
+    shared_legend(bottom, drawn)
     return save_figure(fig, path)
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "OfflineDataset",
     "concatenate",
     "jsonable",
+    "transition_array",
     "looks_like_dsrl",
 ]
 
@@ -74,6 +75,20 @@ def jsonable(x: Any) -> Any:
 # ----------------------------------------------------------------------- the dataset
 def _fail(key: str, problem: str) -> InvalidDatasetError:
     return InvalidDatasetError(f"{key}: {problem}")
+
+
+def transition_array(key: str, val: Any) -> np.ndarray:
+    """``val`` copied as an array with one row per transition; ``InvalidDatasetError`` naming
+    ``key`` if it cannot be read as one, is complex, or is a scalar."""
+    try:
+        arr = np.array(val, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise _fail(key, f"cannot be read as an array ({exc})") from exc
+    if arr.dtype.kind == "c":
+        raise _fail(key, "complex values are not allowed")
+    if arr.ndim == 0:
+        raise _fail(key, "expected an array with one row per transition, got a scalar")
+    return arr
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -134,14 +149,7 @@ class OfflineDataset:
             val = getattr(self, key)
             if val is None:
                 raise _fail(key, "missing")
-            try:
-                arr = np.array(val, copy=True)
-            except (TypeError, ValueError) as exc:
-                raise _fail(key, f"cannot be read as an array ({exc})") from exc
-            if arr.dtype.kind == "c":
-                raise _fail(key, "complex values are not allowed")
-            if arr.ndim == 0:
-                raise _fail(key, "expected an array with one row per transition, got a scalar")
+            arr = transition_array(key, val)
             if N is None:
                 N = arr.shape[0]
             elif arr.shape[0] != N:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidDatasetError
-from .dataset import DSRL_KEYS, jsonable
+from .dataset import DSRL_KEYS, jsonable, transition_array
 from .files import read_file_arrays
 
 __all__ = ["DSRLDataset", "load_dsrl"]
@@ -112,15 +112,7 @@ class DSRLDataset:
                     else ""
                 )
                 raise _fail(key, f"missing{hint}")
-            try:
-                arr = np.array(val, copy=True)
-            except (TypeError, ValueError) as exc:
-                raise _fail(key, f"cannot be read as an array ({exc})") from exc
-            if arr.dtype.kind == "c":
-                raise _fail(key, "complex values are not allowed")
-            if arr.ndim == 0:
-                raise _fail(key, "expected an array with one row per transition, got a scalar")
-            arrays[key] = arr
+            arrays[key] = transition_array(key, val)
         N = arrays["observations"].shape[0]
         for key in DSRL_KEYS[1:]:
             if arrays[key].shape[0] != N:

@@ -505,6 +505,20 @@ def _legend_handles(drawn: set[str]) -> tuple[list[Any], list[str]]:
     return handles, labels
 
 
+def shared_legend(owner: Any, drawn: set[str]) -> None:
+    """One legend for the ``drawn`` roles below ``owner`` (a figure or subfigure), if any."""
+    handles, labels = _legend_handles(drawn)
+    if handles:
+        owner.legend(
+            handles,
+            labels,
+            loc="outside lower center",
+            ncols=min(3, len(handles)),
+            fontsize=FONT,
+            frameon=False,
+        )
+
+
 def plot_fits(
     path: Path,
     fits: Sequence[Fit],
@@ -531,16 +545,7 @@ def plot_fits(
     for ax in axes[n:]:
         ax.axis("off")
     fig.suptitle(textwrap.fill(title, 45 * cols), fontsize=FONT + 2)
-    handles, labels = _legend_handles(drawn)
-    if handles:
-        fig.legend(
-            handles,
-            labels,
-            loc="outside lower center",
-            ncols=min(3, len(handles)),
-            fontsize=FONT,
-            frameon=False,
-        )
+    shared_legend(fig, drawn)
     return save_figure(fig, path)
 
 
