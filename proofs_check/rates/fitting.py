@@ -38,7 +38,8 @@ The statistical procedure, fixed before any measurement was run:
      ``inconclusive`` (too wide to decide; the width is reported). If fewer than 3 points
      have a positive mean and the zeros are at the large end of a sweep whose claim is a
      decay (``p < 0``), the quantity vanishes faster than any power: ``consistent``
-     (reported as such); otherwise ``inconclusive``.
+     (reported as such, with the positive points named; "zero at every point" when none
+     is positive); otherwise ``inconclusive``.
 
   The rule reads a *local* exponent over the measured range: a quantity that is
   ``O(x^p)`` only asymptotically, whose local exponent over the range is shallower than
@@ -54,7 +55,10 @@ The statistical procedure, fixed before any measurement was run:
 * **Sample size for an accuracy** (theorem_3, corollary_1): on a geometric grid of ``|D|``,
   ``N(eps)`` is the smallest ``|D|`` from which the seed-mean error stays ``<= eps`` on
   the rest of the grid, interpolated log-linearly between the two grid points around the
-  crossing; ``inf`` when the largest ``|D|`` does not reach ``eps``.
+  crossing; ``inf`` when the largest ``|D|`` does not reach ``eps``. The seed counts of the
+  ``N(eps)`` fits are set by their power (``proofs_check.rates.power``: the smallest count at
+  which each kind of fit gives its intended verdict in at least 80% of replications on
+  learners built to satisfy and to violate the claim).
 """
 
 from __future__ import annotations
@@ -142,6 +146,11 @@ class Fit:
     def figure(self) -> str:
         """One line: slope [CI] vs claimed, verdict (and the floor's size, or the lack of
         fit, when the rule decided by them)."""
+        if not np.isfinite(self.slope):  # too few positive points: no exponent to show
+            return (
+                f"{self.name}: no exponent in {self.knob} (claimed {self.claimed:g}) -> "
+                f"{self.verdict} ({self.reason})"
+            )
         line = (
             f"{self.name}: exponent {self.slope:.3g} [{self.ci[0]:.3g}, {self.ci[1]:.3g}] in "
             f"{self.knob} vs claimed {self.claimed:g} -> {self.verdict}"
@@ -154,8 +163,6 @@ class Fit:
             )
         elif (self.extra.get("lack_of_fit") or {}).get("flagged"):
             line += f" (lack of fit: slope change {self.extra['lack_of_fit']['change']:.3g})"
-        elif not np.isfinite(self.slope):
-            line += f" ({self.reason})"
         return line
 
     def as_dict(self) -> dict[str, Any]:
@@ -397,7 +404,7 @@ def fit_statistic(
         base["mean"] = shown.tolist()
     if xs.size < 3:
         nan2 = (float("nan"), float("nan"))
-        return Fit(slope=float("nan"), ci=nan2, **base, **_few(xs, x, claimed))
+        return Fit(slope=float("nan"), ci=nan2, **base, **_few(xs, x, claimed, ys))
     slope = _slope(xs, ys)
     x_max = float(x.max())
     floor = (knob == "|D|" and claimed < 0) if floor is None else floor
@@ -548,14 +555,25 @@ def bootstrap_ci(
     return _ci_and_note(theta)
 
 
-def _few(xs: np.ndarray, x: np.ndarray, claimed: float) -> dict[str, str]:
-    if claimed < 0 and (xs.size == 0 or xs.max() < x.max()):
+def _few(xs: np.ndarray, x: np.ndarray, claimed: float, ys=()) -> dict[str, str]:
+    """The verdict with fewer than 3 positive points (module docstring, rule step 3)."""
+    if claimed < 0 and xs.size == 0:
         return {
             "verdict": "consistent",
-            "reason": f"only {xs.size} points positive: the quantity is 0 (to 1e-12) at the "
-            "large end, so it vanishes faster than any power",
+            "reason": f"zero at every point: the quantity is 0 (to 1e-12) at all {x.size} "
+            "knob values, so there is no exponent to fit and the bound holds there",
         }
-    return {"verdict": "inconclusive", "reason": f"only {xs.size} points with a positive mean"}
+    where = ", ".join(f"{xv:g}: {yv:.3g}" for xv, yv in zip(xs, ys, strict=False))
+    if claimed < 0 and xs.max() < x.max():
+        return {
+            "verdict": "consistent",
+            "reason": f"positive at {xs.size} of {x.size} points only ({where}); 0 (to 1e-12) "
+            "at the rest, the largest included, so it vanishes faster than any power",
+        }
+    return {
+        "verdict": "inconclusive",
+        "reason": f"only {xs.size} of {x.size} points with a positive mean ({where})",
+    }
 
 
 def _positive_means(x: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:

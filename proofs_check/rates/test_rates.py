@@ -89,6 +89,19 @@ def test_fit_vanishing_quantity_is_consistent_with_a_decay():
     assert fit_exponent(x, Y, 0.5, name="t", knob="x").verdict == "inconclusive"
 
 
+def test_an_identically_zero_quantity_says_zero_at_every_point_not_an_exponent():
+    x = np.geomspace(10, 1e4, 8)
+    zero = fit_exponent(x, np.zeros((4, x.size)), -0.5, name="t", knob="x")
+    assert zero.verdict == "consistent" and "zero at every point" in zero.reason
+    assert "nan" not in zero.figure() and "no exponent" in zero.figure()
+    # control: one positive point is named as such, not called zero everywhere
+    Y = np.zeros((4, x.size))
+    Y[:, 0] = 0.25
+    one = fit_exponent(x, Y, -0.5, name="t", knob="x")
+    assert one.verdict == "consistent" and "zero at every point" not in one.reason
+    assert "positive at 1 of 8 points only (10: 0.25)" in one.reason, one.reason
+
+
 def test_n_for_eps_interpolates_and_censors():
     N = np.array([100.0, 1000.0, 10000.0])
     e = np.array([1.0, 0.1, 0.01])
