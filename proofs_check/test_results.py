@@ -1,7 +1,9 @@
 """The committed evidence of the rate claims (``proofs_check/results/rates/ci/*.json``) is
 what the code measures now: each verdict row names the tracked file while a plain run
 writes its own copy elsewhere (``proofs_check.outputs``), so the two must agree. Stale
-evidence fails here; ``lexisafe verdicts --write-results`` refreshes it."""
+evidence fails here; ``lexisafe verdicts --write-results`` refreshes it. Evidence from
+trained networks records its platform (``outputs.platform_fingerprint``) and is compared
+bit for bit on that platform, by its verdicts on any other."""
 
 from __future__ import annotations
 
@@ -12,12 +14,13 @@ from typing import Any
 
 import pytest
 
-from proofs_check.outputs import TRACKED_RESULTS
+from proofs_check.outputs import TRACKED_RESULTS, platform_fingerprint
 from proofs_check.rates import MEASURES
 from proofs_check.rates.network import measured_network_factor
 from proofs_check.settings import profile_name
 
 RTOL = 1e-9
+VERDICT_KEYS = ("verdict", "paper_regime_verdict", "corrected_verdict")
 
 
 def differences(a: Any, b: Any, where: str = "") -> list[str]:
@@ -66,7 +69,14 @@ def test_tracked_evidence_is_what_the_code_measures(cid):
     assert tracked.is_relative_to(TRACKED_RESULTS), res["evidence"]
     assert tracked.exists(), f"{tracked} is not tracked: lexisafe verdicts --write-results"
     fresh = json.loads(Path(res["written"]["evidence"]).read_text())
-    diff = differences(json.loads(tracked.read_text()), fresh)
+    old = json.loads(tracked.read_text())
+    if "platform" in old and old["platform"] != platform_fingerprint():
+        # trained networks: bit for bit only on the recording platform; elsewhere the
+        # entry's verdicts must still be the recorded ones
+        keys = [k for k in VERDICT_KEYS if k in old]
+        assert {k: fresh.get(k) for k in keys} == {k: old[k] for k in keys}, res["evidence"]
+        return
+    diff = differences(old, fresh)
     assert not diff, (
         f"{res['evidence']} is stale ({len(diff)} differences, e.g. {diff[:3]}); "
         "refresh it with `lexisafe verdicts --write-results`"

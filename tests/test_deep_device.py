@@ -16,12 +16,36 @@ M = garnet(8, 3, 3, K=2, gamma=0.9, rng=0)
 DATA = sample_dataset(M, uniform_policy(M), 400, mode="iid", rng=1)
 
 #: sha256 of the parameters after 6 steps (torch 2.13.0, CPU, one thread; the same digests
-#: as before the device option existed).
+#: as before the device option existed), on the platform they were first recorded on: the
+#: fallback for any platform :data:`PINNED_BY_PLATFORM` does not list.
 PINNED = {
     ("interleaved", "lexisafe"): "1666f7f88c4f6ea7005b37272f891d5c0e973c41b70efe6018c4cea3d73bd8cf",
     ("sequential", "lexisafe"): "e0b71b7f398b3cb326a754c010f992c5088a52ec8d3e86235da2299917bbc4b1",
     ("interleaved", "iql"): "cceac996eb5cefa2fcbedb3de2352cdf73a95724ea35d5083a88d82fab3aa5e5",
 }
+#: The same runs on other platforms, keyed by (torch's CPU kernel set, CPU model): torch
+#: rounds differently with other kernels, so a digest is pinned per platform.
+_EPYC_AVX2 = {
+    ("interleaved", "lexisafe"): "3be48469f22dd99f673cfc802b9a9c4d2dae7a82adc0f756e1caab5d7a6744fc",
+    ("sequential", "lexisafe"): "ab410d961688ca1ad1d041513bd97d9b823b038f10afdcc5f5bb33806ed7ed32",
+    ("interleaved", "iql"): "f26894ef416dc1b281e48fbe06005d5e3f6715fc133d36fc33048330e86f938b",
+}
+PINNED_BY_PLATFORM = {("AVX2", "AMD EPYC"): _EPYC_AVX2}
+
+
+def _platform() -> tuple[str, str]:
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+            model = next(names, "")
+    except OSError:
+        pass
+    return str(torch.backends.cpu.get_cpu_capability()), model
+
+
+def _pinned() -> dict[tuple[str, str], str]:
+    return PINNED_BY_PLATFORM.get(_platform(), PINNED)
 
 
 def _digest(trainer) -> str:
@@ -57,10 +81,10 @@ def test_cpu_run_is_pinned_bit_for_bit(schedule, algorithm):
         t = train(_config(schedule), DATA, 6, algorithm=algorithm, progress=False).trainer
     finally:
         torch.set_num_threads(threads)
-    assert _digest(t) == PINNED[(schedule, algorithm)]
+    assert _digest(t) == _pinned()[(schedule, algorithm)], _platform()
     # negative control: one more step changes the digest
     t2 = train(_config(schedule), DATA, 7, algorithm=algorithm, progress=False).trainer
-    assert _digest(t2) != PINNED[(schedule, algorithm)]
+    assert _digest(t2) != _pinned()[(schedule, algorithm)]
 
 
 @pytest.mark.parametrize("name", ["cpu", "cuda", "cuda:1", "mps"])

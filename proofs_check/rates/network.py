@@ -76,7 +76,7 @@ import numpy as np
 from lexi_tabular import garnet, tabular_iql
 from lexi_tabular.cmdp import TabularCMDP
 
-from ..outputs import output_path, rel_path
+from ..outputs import output_path, platform_fingerprint, rel_path
 from ..settings import profile_name
 from .fitting import (
     RESULTS_DIR,
@@ -136,11 +136,16 @@ NETWORK_PROFILES: dict[str, dict[str, Any]] = {
     ),
 }
 
-#: The factor comparison of each headline fit under the ci profile (the verdict recorded for
-#: ``thm1.network_factor`` is the ledger's ``expected``). Both headline CIs sit at 0, so these
-#: labels ("flat" / "opposite") can move with rounding-level changes in the trainer, which a
-#: training run amplifies; the verdict, with CIs far below +1/2, cannot.
-NETWORK_COMPARISON_EXPECTED: dict[str, str] = {"width": "flat", "depth": "flat"}
+#: The factor comparisons each headline fit may take under the ci profile (the verdict
+#: recorded for ``thm1.network_factor`` is the ledger's ``expected``). Both headline CIs end
+#: at 0, so the label ("flat" / "opposite") moves with rounding-level changes in the trainer,
+#: which a training run amplifies (it differs between CPU kernel sets); the verdict, with CIs
+#: far below +1/2, cannot. On the recording platform the exact labels are the tracked
+#: evidence's (``test_results.py``).
+NETWORK_COMPARISON_EXPECTED: dict[str, tuple[str, ...]] = {
+    "width": ("flat", "opposite"),
+    "depth": ("flat", "opposite"),
+}
 
 
 def param_count(obs_dim: int, n_actions: int, width: int, hidden_layers: int) -> int:
@@ -434,6 +439,7 @@ def _measure(profile: str) -> dict[str, Any]:
         settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in prof.items()},
         profile=profile,
         seconds=runs.seconds,
+        platform=platform_fingerprint(),
     )
     ev = output_path(f"{stem}.json")
     # named by their place in the tracked layout, wherever this run wrote them (``written``)

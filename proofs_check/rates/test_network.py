@@ -102,9 +102,11 @@ def test_network_factor_verdict_matches_record():
     assert all(Path(r["written"][k]).exists() for k in ("evidence", "plot", "csv"))
     head = [c for c in r["components"] if c["role"] == "headline"]
     assert len(head) == 2
-    # Recorded labels: near-zero CIs ("opposite" / "flat"); what must hold anywhere is that
-    # the measured exponent is neither as steep as the factor nor steeper.
-    assert r["factor_comparison"] == NETWORK_COMPARISON_EXPECTED
+    # Labels of near-zero CIs ("opposite" / "flat"; the exact ones are the tracked evidence's
+    # on its platform, test_results.py); what must hold anywhere is that the measured
+    # exponent is neither as steep as the factor nor steeper.
+    for knob, label in r["factor_comparison"].items():
+        assert label in NETWORK_COMPARISON_EXPECTED[knob], r["factor_comparison"]
     for c in head:
         assert c["ci"][1] < NETWORK_CLAIMED, c["name"]
     # The deep critics were trained: at width 32 they sit on the empirical fixed point
