@@ -609,12 +609,17 @@ _MAIN: tuple[Claim, ...] = (
         "theorem_3",
         "N = O~(T^4/eps^2 max{c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L})",
         "asymptotic rate",
-        _LIMIT + "N(eps), the |D| from which both the theorem_1 violation and the theorem_2 "
-        "shortfall stay <= eps, against 1/eps and T; rule v2 of proofs_check.rates.fitting",
+        _LIMIT + "N(eps), the |D| from which the theorem_1 violation (cost near-tie family) "
+        "and the theorem_2 shortfall (reward near-tie family) stay <= eps, worst over each "
+        "family's gap grid, 32 seeds, against 1/eps and (chained across the families at "
+        "gamma = 1 - 1/T) against T; fixed instances, where N(eps) saturates, only falsify; "
+        "rule v2 of proofs_check.rates.fitting",
         "inconclusive",
-        plan="N(eps) saturates on fixed instances (lack of fit); needs instances whose "
-        "error does not vanish inside the |D| range (near-tie families in the eps sweep); "
-        "proofs_check/rates/test_power.py shows the N(eps) fit's power at the ci seeds",
+        plan="the 1/eps exponents are consistent on both near-tie families; the chained T "
+        "exponents' CIs are too wide to decide (wider than the rule allows for the violation, "
+        "undefined in a few resamples for the shortfall) at 32 seeds over the ci |D| grid: "
+        "the thorough profile (128 seeds, |D| to 1e6) is the run that can decide them; "
+        "proofs_check.rates.power gives each N(eps) fit's power by seed count",
     ),
     Claim(
         "thm3.sample_complexity.deep",
@@ -638,9 +643,12 @@ _MAIN: tuple[Claim, ...] = (
         "model, K = 1..4 costs, N(eps) against K; rule v2 of proofs_check.rates.fitting",
         "inconclusive",
         condition="one garnet family, K = 1..4, thresholds by the rule fixed in advance "
-        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's 24 seeds are a count "
-        "chosen after an 8-seed run had come out inconclusive and before the 24-seed result "
-        "was known. Under rule v2 N(eps) against K is not one power law over K = 1..4 (lack "
+        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's 32 seeds are the "
+        "smallest count at which every N(eps) fit reaches 80% power both ways on learners "
+        "built to satisfy and to violate the claim (proofs_check.rates.power and its table "
+        "proofs_check/results/rates/ci/power.json: at 24 seeds not every fit reaches it); "
+        "earlier runs used 8 and then 24 seeds, both inconclusive. Under "
+        "rule v2 N(eps) against K is not one power law over K = 1..4 (lack "
         "of fit), so no exponent is decided; the growth follows the optimum's sum of cost "
         "multipliers, which the corollary's bound leaves out. K here is the number of costs; "
         "the paper's K counts phases (costs + 1), "

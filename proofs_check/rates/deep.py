@@ -64,6 +64,7 @@ from lexi_tabular import (
 )
 from lexi_tabular.solvers import Support, solve_lexicographic
 
+from ..outputs import platform_fingerprint
 from ..runs import lexisafe_run
 from .sweeps import DEEP_PROFILES
 
@@ -191,9 +192,10 @@ def _deep_policies(regime, m, blocks, prof) -> tuple[list[np.ndarray], float]:
 
 
 @functools.cache
-def deep_sweep(profile: str) -> dict[str, Any]:
+def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, Any]:
     """Run (once per process) every point of the module docstring under ``profile``:
-    ``rows`` (one per regime, K, seed, |D|), ``optimum`` and ``infinite`` (per K), timings."""
+    ``rows`` (one per regime, K, seed, |D|), ``optimum`` and ``infinite`` (per K), timings.
+    ``regimes``: a subset of :data:`REGIMES` (``deep_budget`` runs one)."""
     prof = DEEP_PROFILES[profile]
     t_start = time.perf_counter()
     models, base = _models(prof)
@@ -217,7 +219,7 @@ def deep_sweep(profile: str) -> dict[str, Any]:
             r["costs"] = r["costs"][:, :K]
             blocks.append(r)
             emps.append(d.empirical_model())
-        for regime in REGIMES:
+        for regime in regimes:
             steps = prof["steps"][regime]
             pi_inf = _tabular(regime, m, pib, steps)
             inf_t = infinite[(regime, K)] = _terms(m, pi_inf, opt)
@@ -245,7 +247,7 @@ def deep_sweep(profile: str) -> dict[str, Any]:
             seconds[f"tabular {regime} K={K}"] = time.perf_counter() - t0
     scale = max(base.r_max, base.c_max) / (1 - base.gamma)
     gate = {}
-    for regime in REGIMES:
+    for regime in regimes:
         for K in models:
             d = [r["deep_vs_tab"] for r in rows
                  if r["regime"] == regime and r["K"] == K and r["N"] == N[0]]  # fmt: skip
@@ -503,6 +505,7 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         profile=p,
         seconds=time.perf_counter() - t0,
         sweep_seconds=sw["seconds"],
+        platform=platform_fingerprint(),
     )
     ev = _out(f"{stem}.json")
     res.update(

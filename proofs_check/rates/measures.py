@@ -31,7 +31,14 @@ reference knob value (``C_ref`` or the ``T`` nearest ``T_ref``). Sample-complexi
 ``eps`` grid of 6 values, geometric between 1.5x the error at the largest ``|D|`` and the
 running maximum at the smallest ``|D|`` / 1.5; for the ``T`` and ``K`` exponents one
 common ``eps``, the geometric mean of the range reachable at every knob value (empty:
-``inconclusive``).
+``inconclusive``); theorem_3's near-tie ``T`` fit, whose curves share no eps across the
+``T`` grid, chains ``N(eps)`` across neighbouring ``T`` instead (``chained_n_for_eps``).
+
+**theorem_3, headline.** ``N(eps)`` saturates on a fixed instance once its action gap is
+resolved (``1/eps`` slopes near 0), which no sample-complexity claim can be refuted on; the
+headline is therefore ``N(eps)`` on the near-tie ``|D|`` families of theorems 1 and 2 (worst
+over their gap grid), against ``1/eps`` and, across the same families at ``gamma = 1 - 1/T``,
+against ``T``; the fixed-instance fits only falsify (as for theorems 1 and 2).
 
 **theorem_1 and theorem_2, headline.** A bound ``O(|D|^-1/2)`` that holds for every instance
 is a worst case over instances; on a *fixed* instance with an action gap the limit regime's
@@ -526,11 +533,116 @@ def _max_of(a: str, b: str) -> Callable[[Sweep], np.ndarray]:
     return lambda sw: np.maximum(sw.array(a), sw.array(b))
 
 
+def _nt_curve(Yb: np.ndarray) -> np.ndarray:
+    """``Y (seeds, ..., c0, N)`` -> the largest over ``c0`` of the seed mean, ``(..., N)``:
+    the worst-over-instances error curve of a near-tie family."""
+    return Yb.mean(axis=0).max(axis=-2)
+
+
+def _fit_eps_near_tie(nt: NearTie, q: str) -> Fit:
+    """theorem_3's ``1/eps`` exponent on a near-tie ``|D|`` family: ``N(eps)`` of the worst
+    over its gap grid of the seed-mean error curve (the uniform-over-instances sample size),
+    on the eps grid of ``_eps_grid``; seeds resampled by the bootstrap."""
+    N = nt.x
+    eps = _eps_grid(_nt_curve(nt.Y)[None])
+    name = f"{nt.name} N(eps) of {q} worst over c0 vs 1/eps (T={nt.fixed['T']:g})"
+    extra = dict(regime=LIMIT + " (near-tie family, a fixed grid of gaps, the worst at each "
+                 "|D|)", quantity=q, sweep=nt.name, fixed=nt.fixed)  # fmt: skip
+    if eps is None:
+        return Fit(name, "1/eps", CLAIMED["eps"], float("nan"), (float("nan"),) * 2,
+                   "inconclusive", "empty eps range", [], [], [], extra=extra)  # fmt: skip
+    x = 1.0 / eps
+
+    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = _nt_curve(Yb)
+        Ns = np.array([n_for_eps(N, m, e) for e in eps])
+        ok = np.isfinite(Ns) & (Ns > N[0])
+        return x[ok], Ns[ok]
+
+    extra["eps"] = eps.tolist()
+    return fit_statistic(x, nt.Y, stat, CLAIMED["eps"], name=name, knob="1/eps", extra=extra,
+                         half_width=sample_complexity_half_width("1/eps"))  # fmt: skip
+
+
+def _pair_eps(curves: np.ndarray) -> list[float | None]:
+    """For each neighbouring pair of rows of ``curves (n_knob, N)``: the geometric mean of
+    the eps range both reach (``_eps_grid`` of the pair), ``None`` where it is empty."""
+    out: list[float | None] = []
+    for k in range(curves.shape[0] - 1):
+        g = _eps_grid(curves[k : k + 2])
+        out.append(None if g is None else float(np.sqrt(g[0] * g[-1])))
+    return out
+
+
+def chained_n_for_eps(N: np.ndarray, curves: np.ndarray, eps: list[float | None]) -> np.ndarray:
+    """``N(eps)`` across knob values whose error curves ``curves (n_knob, N)`` share no common
+    eps: ``N_0 = N(eps_0)`` on row 0 and ``N_{k+1} = N_k * N_{k+1}(eps_k) / N_k(eps_k)`` with
+    ``eps_k`` the common eps of rows ``k, k+1`` (:func:`_pair_eps`). Under
+    ``N(eps) ∝ x^a eps^-b`` the ratio at any common eps is ``(x_{k+1}/x_k)^a`` whatever ``b``,
+    so the chained values are ``N(eps_0)`` at every knob value and their log-log slope in ``x``
+    is ``a``; a value that is unreachable or censored at the grid's start ends the chain
+    (NaN from there on)."""
+    out = np.full(curves.shape[0], np.nan)
+    if not eps or eps[0] is None:
+        return out
+
+    def n(k: int, e: float) -> float:
+        v = n_for_eps(N, curves[k], e)
+        return v if np.isfinite(v) and v > N[0] else float("nan")
+
+    out[0] = n(0, eps[0])
+    for k, e in enumerate(eps):
+        if e is None or not np.isfinite(out[k]):
+            break
+        out[k + 1] = out[k] * n(k + 1, e) / n(k, e)
+    return out
+
+
+def _fit_T_near_tie(nts: list[NearTie], q: str) -> Fit:
+    """theorem_3's ``T`` exponent of ``N(eps)`` across near-tie ``|D|`` families at
+    ``gamma = 1 - 1/T``. The error grows with ``T`` faster than the ``|D|`` grid can
+    compensate, so no single eps is reached at every ``T``: ``N(eps)`` is chained across
+    neighbouring ``T`` (:func:`chained_n_for_eps`, each pair's eps fixed from the full
+    sample), and its slope in ``T`` fitted, seeds resampled by the bootstrap."""
+    N = nts[0].x
+    Ts = np.array([nt.fixed["T"] for nt in nts])
+    Y = np.stack([nt.Y for nt in nts], axis=1)  # (seeds, T, c0, N)
+    eps = _pair_eps(_nt_curve(Y))
+    name = f"{nts[0].name.rsplit('_T', 1)[0]} N(eps) of {q} worst over c0 vs T, chained"
+    extra = dict(regime=LIMIT + " (near-tie families at each T, a fixed grid of gaps)",
+                 quantity=q, sweep=[nt.name for nt in nts], fixed={"C": nts[0].fixed["C"]},
+                 pair_eps=eps)  # fmt: skip
+
+    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Ns = chained_n_for_eps(N, _nt_curve(Yb), eps)
+        ok = np.isfinite(Ns)
+        return Ts[ok], Ns[ok]
+
+    return fit_statistic(Ts, Y, stat, CLAIMED["T_sc"], name=name, knob="T", extra=extra,
+                         half_width=sample_complexity_half_width("T"))  # fmt: skip
+
+
 def measure_thm3(profile: str | None = None) -> dict:
     """``thm3.sample_complexity``: ``N(eps) = O~(T^4 / eps^2 ...)``: exponents 2 in 1/eps
-    and 4 in T of the ``|D|`` needed for both the violation and the suboptimality <= eps."""
+    and 4 in T of the ``|D|`` needed for both the violation and the suboptimality <= eps.
+
+    Headline (limit regime): the near-tie families of theorems 1 and 2 (``near_tie_sweep``,
+    knob ``"D"``, a fixed gap grid), whose worst-over-gaps error decays like a power of
+    ``|D|`` so that ``N(eps)`` does not saturate: ``N(eps)`` of the violation on the cost
+    family and of the suboptimality on the reward family (each family makes one of the two
+    terms hard; ``N(eps)`` of their maximum is at least the larger of the two), against
+    ``1/eps`` at ``T = 1/(1 - near_tie gamma)`` and against ``T`` across the same families at
+    ``gamma = 1 - 1/T`` for ``T`` on the profile's grid. The fixed-instance fits, where
+    ``N(eps)`` saturates once the action gap is resolved (slopes near 0), only falsify: one
+    that is ``inconsistent`` enters the headline, the others are ``supplementary``."""
     p = profile_name(profile)
     prof, t0 = PROFILES[p], time.perf_counter()
+    near, nts = [], []
+    for target, q in (("cost", "T1_lim"), ("reward", "T2_lim")):
+        at_T = [near_tie_sweep(target, "D", p, T=T) for T in prof["T"]]
+        nts += [near_tie_sweep(target, "D", p), *at_T]
+        near.append(_fit_eps_near_tie(nts[-1 - len(at_T)], q))
+        near.append(_fit_T_near_tie(at_T, q))
     names = (
         "garnet_reward_C",
         "garnet_cost_C",
@@ -554,6 +666,11 @@ def measure_thm3(profile: str | None = None) -> dict:
             )
             for sw in (gT, aT, cT)
         ]
+    fixed = head
+    for f in fixed:
+        f.extra["regime"] = LIMIT + " (fixed instances: falsify only)"
+    head = near + [f for f in fixed if f.verdict == "inconsistent"]
+    extra = [f for f in fixed if f.verdict != "inconsistent"]
     bias = {
         "T1": _biases([gC, gc, aC, gT, aT, cT], "T1_paper_bias"),
         "T2": _biases([gC, gc, aC, gT, aT, cT], "T2_paper_bias"),
@@ -562,7 +679,16 @@ def measure_thm3(profile: str | None = None) -> dict:
     paper += [_fit_D_of(sw, prof, _max_of("T1_paper", "T2_paper"), "max(T1_paper,T2_paper)")
               for sw in (gC, gc, aC, cT)]  # fmt: skip
     return _finish(
-        "thm3.sample_complexity", p, head, paper, [], bias, t0, [gC, gc, aC, gT, aT, cT], (), est
+        "thm3.sample_complexity",
+        p,
+        head,
+        paper,
+        extra,
+        bias,
+        t0,
+        [gC, gc, aC, gT, aT, cT],
+        nts,
+        est,
     )
 
 

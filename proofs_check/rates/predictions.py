@@ -82,10 +82,14 @@ _ENTRIES: dict[str, dict[str, Any]] = {
         ranges=_ranges,
     ),
     "thm3.sample_complexity": dict(
-        quantity="N(eps): the |D| from which max(violation, suboptimality) stays <= eps",
+        quantity="N(eps): the |D| from which the error stays <= eps (headline: the "
+        "violation on the cost near-tie family, the suboptimality on the reward one, worst "
+        "over each family's gap grid; fixed instances: max(violation, suboptimality))",
         comparator="as thm1.statement / thm2.statement",
         claimed={"1/eps": 2.0, "T = 1/(1-gamma)": 4.0},
-        instances="fixed garnet, hard_two_arm, hard_chain instances",
+        instances="headline: hard_two_arm near-tie families (a fixed gap grid) at the "
+        "near-tie gamma and at gamma = 1 - 1/T on the T grid; falsify-only and paper "
+        "regime: fixed garnet, hard_two_arm, hard_chain instances",
         ranges=_ranges,
     ),
     "cor1.k_scaling": dict(

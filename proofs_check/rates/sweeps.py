@@ -121,7 +121,9 @@ PROFILES: dict[str, dict[str, Any]] = {
         lexi_iter=20,
         near_tie=dict(seeds=32, c0=(0.25, 0.5, 1.0), n_knob=10_000, gamma=0.9, C_ref=8.0),
         K_margin=0.1,
-        K_seeds=24,
+        # the smallest seed count at which the N(eps) fits reach 80% power both ways on the
+        # power instance (proofs_check.rates.power); the near-tie seeds meet it too
+        K_seeds=32,
     ),
     "thorough": dict(
         seeds=24,
@@ -610,7 +612,7 @@ def _near_tie_run(target: str, gamma: float, C: float, delta: float, n: int, rng
 
 
 @functools.cache
-def near_tie_sweep(target: str, knob: str, profile: str) -> NearTie:
+def near_tie_sweep(target: str, knob: str, profile: str, T: float | None = None) -> NearTie:
     """theorem_1 and theorem_2 on near ties, the minimax construction (limit regime).
 
     The procedure, fixed before it was run: the instance depends on ``|D|``, so the measured
@@ -640,16 +642,23 @@ def near_tie_sweep(target: str, knob: str, profile: str) -> NearTie:
     ``knob="T"``: ``T = 1/(1-gamma)`` over the profile's ``T`` grid at ``|D| = n_knob``,
     ``C = C_ref`` (``gamma = 0.9`` elsewhere). What is fitted (in ``measures``): at each knob
     value the largest over ``c0`` of the seed mean, with seeds resampled by the bootstrap.
+
+    ``T`` (``knob="D"`` only): the same ``|D|`` sweep at ``gamma = 1 - 1/T`` instead of the
+    profile's near-tie ``gamma`` (its gap grid is ``near_tie_gap`` at that ``gamma``, its
+    datasets its own): theorem_3's ``T`` exponent of ``N(eps)`` is fitted across these.
     """
     prof = PROFILES[profile]
     nt = prof["near_tie"]
     t0 = time.perf_counter()
     N = np.asarray(prof["N"])
     n0 = int(N[0])
+    if T is not None and knob != "D":
+        raise ValueError(f"T = {T!r} is for knob 'D' only (got knob {knob!r})")
+    gamma_d = nt["gamma"] if T is None else 1.0 - 1.0 / float(T)
     if knob == "D":
         xs = N.astype(float)
-        points = [(nt["gamma"], nt["C_ref"], int(n)) for n in N]
-        fixed = {"C": nt["C_ref"], "T": 1.0 / (1.0 - nt["gamma"])}
+        points = [(gamma_d, nt["C_ref"], int(n)) for n in N]
+        fixed = {"C": nt["C_ref"], "T": 1.0 / (1.0 - gamma_d)}
     elif knob == "C":
         xs = np.asarray(prof["C"], dtype=float)
         points = [(nt["gamma"], float(C), int(nt["n_knob"])) for C in xs]
@@ -667,14 +676,14 @@ def near_tie_sweep(target: str, knob: str, profile: str) -> NearTie:
     # construction (the error is at most the gap times the horizon), and the |D| exponent
     # could then never come out above -1/2.
     fixed_gaps = (
-        tuple(near_tie_gap(nt["gamma"], 1.0, int(nn), n0) for nn in N[::2]) if knob == "D" else None
+        tuple(near_tie_gap(gamma_d, 1.0, int(nn), n0) for nn in N[::2]) if knob == "D" else None
     )
     if fixed_gaps is not None:
-        c0s = tuple(g / near_tie_gap(nt["gamma"], 1.0, n0, n0) for g in fixed_gaps)
+        c0s = tuple(g / near_tie_gap(gamma_d, 1.0, n0, n0) for g in fixed_gaps)
     Y = np.zeros((nt["seeds"], len(c0s), xs.size))
     bound = np.zeros(xs.size)
     rows = []
-    name = f"near_tie_{target}_{knob}"
+    name = f"near_tie_{target}_{knob}" + ("" if T is None else f"_T{float(T):g}")
     for k, (gamma, C, n) in enumerate(points):
         for j, c0 in enumerate(c0s):
             delta = fixed_gaps[j] if fixed_gaps is not None else near_tie_gap(gamma, c0, n, n0)
@@ -712,9 +721,11 @@ DEEP_PROFILES: dict[str, dict[str, Any]] = {
         seeds=3,
         K=(1, 2),
         margin=0.5,
-        steps={"paper": 1200, "corrected": 1200},
+        # corrected: the smallest count on the ladder 1200, 2400, 4800 whose regression gate
+        # passes at every K (proofs_check.rates.deep_budget; results/rates/ci/deep_budget_*)
+        steps={"paper": 1200, "corrected": 2400},
         net=dict(batch_size=128, hidden=32, critic_lr=1e-3, actor_lr=1e-3, tau=0.02),
-        corrected=dict(phase_steps=400, beta_anneal_steps=400, beta_max=50.0, lambda_lr=0.05),
+        corrected=dict(phase_steps=800, beta_anneal_steps=800, beta_max=50.0, lambda_lr=0.05),
         regression_tol=0.05,
     ),
     "thorough": dict(

@@ -1,0 +1,207 @@
+"""The power of the rate fits: how often each kind of headline fit gives the verdict it
+should, on a real instance built to satisfy its claim and on one built to violate it, as a
+function of the number of seeds.
+
+The instance (the one of ``test_power.py``): a garnet (S = 8, A = 3, branching 3,
+gamma = 0.8, one cost, ``rng=11``), uniform behaviour, the ``ci`` profile's ``|D|`` grid
+(100 .. 100 000, 10 sizes). The quantity is the error of the data's value estimate of the
+behaviour policy, ``|E_D[r] - E_{d^{pi_b}}[r]| / (1 - gamma)``, a mean of iid rows
+(``|D|^-1/2`` in law), nested over ``|D|`` within a seed. The learners:
+
+* ``eps_root``: the plug-in estimate; ``N(eps) ~ eps^-2``: the ``1/eps`` fit (claimed 2)
+  should be ``consistent``;
+* ``eps_quarter``: the estimate from the first ``sqrt(100 |D|)`` rows (``|D|^-1/4``):
+  ``N(eps) ~ eps^-4``: the ``1/eps`` fit should be ``inconsistent``;
+* ``K_lin``: at ``K`` in 1..4, the estimate from ``|D| / K`` rows: ``N(eps) ~ K``: the ``K``
+  fit (claimed 1) should be ``consistent``;
+* ``K_quad``: from ``|D| / K^2`` rows: ``N(eps) ~ K^2``: the ``K`` fit should be
+  ``inconsistent``;
+* ``T_chain_below`` / ``T_chain_above``: at ``x`` in ``XT`` = 1, 1.5, 2, 3, the estimate from
+  ``|D| / x^p`` rows times ``x`` (an error ``x^(1 + p/2) |D|^-1/2``, so no single eps is reached
+  at every ``x`` and theorem_3's chained ``T`` fit, ``measures._fit_T_near_tie``, is needed):
+  ``p = 0`` gives ``N(eps) ~ x^2``, below the claimed 4 (``consistent``); ``p = 4`` gives
+  ``x^6`` (``inconsistent``).
+
+The procedure: replication ``r`` of a seed count ``n`` draws its ``n`` datasets from
+``SeedSequence([REPLICATION_ENTROPY, r, s])``, ``s < n``; the fits are
+``measures._fit_eps``, ``measures._fit_knob_sc`` and ``measures._fit_T_near_tie``, the same
+functions and rule as the ledger's; the power of a learner is the fraction of replications
+giving its intended verdict. The design target, the conventional one: at least 80% for each
+learner. A
+rate entry whose ``N(eps)`` fits run at a seed count below the smallest one meeting it
+is read with the measured power in mind (``README.md``).
+
+``python -m proofs_check.rates.power --reps 20 --seeds 8 24 32 64 --out DIR`` writes the
+table (``power.json``) under ``DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lexi_tabular import evaluate, garnet, sample_dataset
+
+from .sweeps import PROFILES
+
+__all__ = ["N", "KS", "INTENDED", "TARGET", "errors", "verdicts", "power_table", "main"]
+
+log = logging.getLogger(__name__)
+
+N = np.asarray(PROFILES["ci"]["N"])  # the ci |D| grid, 100 .. 100 000 (10 sizes)
+KS = (1, 2, 3, 4)
+XT = (1.0, 1.5, 2.0, 3.0)
+REPLICATION_ENTROPY = 2026
+INTENDED = {
+    "eps_root": "consistent",
+    "eps_quarter": "inconsistent",
+    "K_lin": "consistent",
+    "K_quad": "inconsistent",
+    "T_chain_below": "consistent",
+    "T_chain_above": "inconsistent",
+}
+TARGET = 0.8
+
+
+@functools.cache
+def _instance() -> tuple[Any, np.ndarray, float]:
+    m = garnet(8, 3, 3, K=1, gamma=0.8, rng=11)
+    pi = np.full((m.S, m.A), 1.0 / m.A)
+    J = float(np.sum(evaluate(m, pi).occupancy * m.r)) / (1 - m.gamma)
+    return m, pi, J
+
+
+def _sums(rep: int, n_seeds: int) -> list[np.ndarray]:
+    m, pi, _ = _instance()
+    return [
+        np.cumsum(
+            sample_dataset(
+                m, pi, int(N[-1]), mode="iid",
+                rng=np.random.default_rng(np.random.SeedSequence([REPLICATION_ENTROPY, rep, s])),
+            ).rewards
+        )
+        for s in range(n_seeds)
+    ]  # fmt: skip
+
+
+def errors(sums: Sequence[np.ndarray], rows=lambda n: n) -> np.ndarray:
+    """``(seeds, |N|)``: the estimate's error at each ``|D|`` using ``rows(|D|)`` rows."""
+    m, _, J = _instance()
+    out = np.empty((len(sums), N.size))
+    for s, c in enumerate(sums):
+        for k, n in enumerate(N):
+            r = max(int(rows(n)), 1)
+            out[s, k] = abs(c[r - 1] / r / (1 - m.gamma) - J)
+    return out
+
+
+class _Sweep:
+    """The two attributes ``measures._fit_eps`` / ``_fit_knob_sc`` read of a sweep."""
+
+    def __init__(self, knob: str, values: Sequence[float]):
+        self.name = "power"
+        self.N = N
+        self.settings = [type("V", (), {"knob": knob, "value": v})() for v in values]
+
+
+def fits(sums: Sequence[np.ndarray]) -> dict[str, Any]:
+    """The four learners' fits (module docstring) on one replication's datasets."""
+    from .measures import _fit_eps, _fit_knob_sc, _fit_T_near_tie
+    from .sweeps import NearTie
+
+    sw, swk = _Sweep("-", [0]), _Sweep("K", KS)
+    root = errors(sums)
+    quarter = errors(sums, lambda n: np.sqrt(100.0 * n))
+
+    def by_k(power: float) -> np.ndarray:
+        return np.stack([errors(sums, lambda n, K=K: n / K**power) for K in KS], axis=1)
+
+    lin, quad = by_k(1.0), by_k(2.0)
+
+    def chained(power: float) -> Any:
+        nts = [
+            NearTie(f"power_T{x:g}", "D", N.astype(float), (1.0,),
+                    (x * errors(sums, lambda n, x=x: n / x**power))[:, None, :],
+                    np.full(N.size, np.nan), [], {"C": 1.0, "T": x}, 0.0)
+            for x in XT
+        ]  # fmt: skip
+        return _fit_T_near_tie(nts, f"x |D|/x^{power:g} rows")
+
+    return {
+        "eps_root": _fit_eps(sw, lambda _: root[:, None, :], "plug-in", "power", i=0),
+        "eps_quarter": _fit_eps(sw, lambda _: quarter[:, None, :], "quarter-rate", "power", i=0),
+        "K_lin": _fit_knob_sc(swk, lambda _: lin, "|D|/K rows", "power", 1.0, list(KS)),
+        "K_quad": _fit_knob_sc(swk, lambda _: quad, "|D|/K^2 rows", "power", 1.0, list(KS)),
+        "T_chain_below": chained(0.0),
+        "T_chain_above": chained(4.0),
+    }
+
+
+def verdicts(n_seeds: int, rep: int = 0) -> dict[str, Any]:
+    """The four fits of replication ``rep`` at ``n_seeds`` seeds."""
+    return fits(_sums(rep, n_seeds))
+
+
+def power_table(seeds: Sequence[int], reps: int) -> dict[str, Any]:
+    """Per seed count: each learner's verdict counts over ``reps`` replications and its
+    power (the fraction with the intended verdict); ``meets_target`` when all four reach
+    :data:`TARGET`; ``smallest_meeting_target`` over the counts given."""
+    table: dict[str, Any] = {}
+    for n in seeds:
+        t0 = time.perf_counter()
+        counts: dict[str, dict[str, int]] = {k: {} for k in INTENDED}
+        for r in range(reps):
+            for k, f in verdicts(int(n), r).items():
+                counts[k][f.verdict] = counts[k].get(f.verdict, 0) + 1
+        powers = {k: counts[k].get(v, 0) / reps for k, v in INTENDED.items()}
+        table[str(n)] = dict(
+            counts=counts,
+            power=powers,
+            meets_target=all(p >= TARGET for p in powers.values()),
+            seconds=time.perf_counter() - t0,
+        )
+        log.info("power at %d seeds over %d replications: %s", n, reps, powers)
+    ok = [int(n) for n in seeds if table[str(n)]["meets_target"]]
+    return dict(
+        intended=INTENDED,
+        target=TARGET,
+        reps=reps,
+        table=table,
+        smallest_meeting_target=min(ok) if ok else None,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m proofs_check.rates.power",
+        description="Power of the rate fits by seed count (module docstring).",
+    )
+    ap.add_argument("--reps", type=int, default=20, help="replications per seed count")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[8, 24, 32, 64])
+    ap.add_argument("--out", type=Path, required=True, help="folder for power.json")
+    a = ap.parse_args(argv)
+    if a.reps < 1 or any(s < 2 for s in a.seeds):
+        ap.error("--reps must be >= 1 and every --seeds value >= 2")
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    res = power_table(a.seeds, a.reps)
+    res["command"] = (
+        f"python -m proofs_check.rates.power --reps {a.reps} --seeds "
+        + " ".join(map(str, a.seeds)) + " --out DIR"
+    )  # fmt: skip
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "power.json").write_text(json.dumps(res, indent=1) + "\n")
+    print(f"power.json written to {a.out}; smallest seed count meeting the {TARGET:.0%} target: "
+          f"{res['smallest_meeting_target']}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
