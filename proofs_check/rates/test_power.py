@@ -9,7 +9,8 @@ garnet's value estimate of the behaviour policy from iid rows (``|D|^-1/2`` in l
 learners built to waste data (``|D|^-1/4``; ``|D|/K^2`` rows at ``K``; ``|D|/x^4`` rows at
 ``x``) or to carry a bias. The seed counts: ``N(eps)`` against ``1/eps`` and the chained
 ``T`` fit at the near-tie seeds (theorem_3's headline), against ``K`` at ``K_seeds``
-(corollary_1's), the ``|D|`` fit at the profile's ``seeds``. One replication (number 0) runs
+(corollary_1's), the ``C`` and ``T`` exponents at fixed ``|D|`` at the near-tie seeds
+(theorems 1 and 2), the ``|D|`` fit at the profile's ``seeds``. One replication (number 0) runs
 here; how often each fit gives its intended verdict over 20 replications, by seed count, is
 ``proofs_check/results/rates/ci/power.json`` (``python -m proofs_check.rates.power``),
 re-derived under ``-m slow``.
@@ -49,6 +50,25 @@ def test_d_fit_consistent_for_the_plug_in_and_inconsistent_for_a_biased_learner(
     # the multiplicity allowance of a 10-fit headline keeps this floor inconsistent
     (adj,) = with_multiplicity([bad] * 10)[:1]
     assert adj.verdict == "inconsistent", adj.reason
+
+
+@pytest.mark.parametrize("knob, claimed", [("C", 0.5), ("T", 2.0)])
+def test_knob_fit_at_fixed_d_consistent_at_the_claim_and_inconsistent_above(knob, claimed):
+    """theorems 1 and 2's C and T headlines (a knob exponent at fixed ``|D|``, near-tie seeds):
+    at knob value ``x`` the learner's error is ``x^(a - 1/2)`` times the estimate from
+    ``n_knob / x`` rows, ``x^a n_knob^-1/2`` in law, with ``a`` the claimed exponent
+    (consistent) and one more (inconsistent)."""
+    sums = power._sums(0, int(CI["near_tie"]["seeds"]))
+    x = np.asarray(CI[knob], dtype=float)
+    n = int(CI["near_tie"]["n_knob"])
+
+    def fit(a: float):
+        cols = [xx ** (a - 0.5) * power.errors(sums, lambda _, xx=xx: n / xx)[:, 0] for xx in x]
+        return fit_exponent(x, np.stack(cols, axis=1), claimed, name=f"x^{a:g}", knob=knob)
+
+    good, bad = fit(claimed), fit(claimed + 1.0)
+    assert good.verdict == "consistent", good.figure()
+    assert bad.verdict == "inconsistent", bad.figure()
 
 
 @pytest.fixture(scope="module")
