@@ -612,8 +612,10 @@ _MAIN: tuple[Claim, ...] = (
         _LIMIT + "N(eps), the |D| from which the theorem_1 violation (cost near-tie family) "
         "and the theorem_2 shortfall (reward near-tie family) stay <= eps, worst over each "
         "family's gap grid, 32 seeds, against 1/eps and (chained across the families at "
-        "gamma = 1 - 1/T) against T; fixed instances, where N(eps) saturates, only falsify; "
-        "rule v2 of proofs_check.rates.fitting",
+        "gamma = 1 - 1/T) against T; each is a lower bound on the N(eps) of both errors "
+        "together, so an inconsistent fit refutes and a consistent one says that error alone "
+        "needs no more; fixed instances, where N(eps) saturates, only falsify; rule v2 of "
+        "proofs_check.rates.fitting with the allowance for the 11 fits tested",
         "inconclusive",
         plan="the 1/eps exponents are consistent on both near-tie families; the chained T "
         "exponents' CIs are too wide to decide (wider than the rule allows for the violation, "
@@ -643,11 +645,11 @@ _MAIN: tuple[Claim, ...] = (
         "model, K = 1..4 costs, N(eps) against K; rule v2 of proofs_check.rates.fitting",
         "inconclusive",
         condition="one garnet family, K = 1..4, thresholds by the rule fixed in advance "
-        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's 32 seeds are the "
-        "smallest count at which every N(eps) fit reaches 80% power both ways on learners "
-        "built to satisfy and to violate the claim (proofs_check.rates.power and its table "
-        "proofs_check/results/rates/ci/power.json: at 24 seeds not every fit reaches it); "
-        "earlier runs used 8 and then 24 seeds, both inconclusive. Under "
+        "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's 24 seeds were chosen "
+        "after an 8-seed run had come out inconclusive; proofs_check.rates.power's table "
+        "(proofs_check/results/rates/ci/power.json) later found 24 the smallest of the counts "
+        "8, 24, 32, 64 at which both K learners (required |D| growing like K and like K^2) "
+        "reach 80% power over 20 replications. Under "
         "rule v2 N(eps) against K is not one power law over K = 1..4 (lack "
         "of fit), so no exponent is decided; the growth follows the optimum's sum of cost "
         "multipliers, which the corollary's bound leaves out. K here is the number of costs; "

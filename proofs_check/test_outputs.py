@@ -46,7 +46,9 @@ def test_results_dir_follows_the_variables(run_dir, monkeypatch):
 def test_a_plain_rate_measurement_leaves_the_tracked_evidence_alone(run_dir):
     """The uncached measurement writes its evidence, plot and table under the run's
     directory; the tracked evidence file is not even rewritten (same inode, same mtime);
-    the rows still name the tracked file, whose bytes the run reproduces."""
+    the rows still name the tracked file, whose content the run reproduces (to the last
+    digits numpy's kernels may round differently on another CPU: ``test_results``'s
+    tolerance)."""
     before = _stamp(TRACKED_EVIDENCE)
     res = measures.measure_control_true("ci")
     assert _stamp(TRACKED_EVIDENCE) == before
@@ -54,7 +56,10 @@ def test_a_plain_rate_measurement_leaves_the_tracked_evidence_alone(run_dir):
         written = Path(res["written"][key])
         assert written.exists() and run_dir.resolve() in written.parents, key
     assert res["evidence"] == outputs.rel_path(TRACKED_EVIDENCE)
-    assert Path(res["written"]["evidence"]).read_bytes() == TRACKED_EVIDENCE.read_bytes()
+    from proofs_check.test_results import differences
+
+    fresh = json.loads(Path(res["written"]["evidence"]).read_text())
+    assert not differences(json.loads(TRACKED_EVIDENCE.read_text()), fresh)
 
 
 def test_negative_control_write_results_does_write_the_tracked_place(run_dir, monkeypatch):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,8 @@ from proofs_check.settings import profile_name
 
 RTOL = 1e-9
 VERDICT_KEYS = ("verdict", "paper_regime_verdict", "corrected_verdict")
+#: Fields of the deep evidence that come from the exact tabular layer only.
+TORCH_FREE_KEYS = ("optimum", "infinite_data", "kappa", "prediction", "rule")
 
 
 def differences(a: Any, b: Any, where: str = "") -> list[str]:
@@ -70,11 +73,27 @@ def test_tracked_evidence_is_what_the_code_measures(cid):
     assert tracked.exists(), f"{tracked} is not tracked: lexisafe verdicts --write-results"
     fresh = json.loads(Path(res["written"]["evidence"]).read_text())
     old = json.loads(tracked.read_text())
-    if "platform" in old and old["platform"] != platform_fingerprint():
+    here = platform_fingerprint()
+    if "platform" in old and old["platform"] != here:
         # trained networks: bit for bit only on the recording platform; elsewhere the
-        # entry's verdicts must still be the recorded ones
+        # entry's verdicts, the regression gates' outcomes and the parts no network touches
+        # (the exact optimum, the infinite-data answers, the thresholds) must be the recorded
+        hw = ("cpu_capability", "machine", "cpu_model")
+        if all(old["platform"].get(k) == here.get(k) for k in hw):
+            warnings.warn(
+                f"{res['evidence']}: recorded on this hardware with other versions "
+                f"({old['platform']} vs {here}); compared by its verdicts only: refresh it "
+                "with `lexisafe verdicts --write-results`",
+                stacklevel=1,
+            )
         keys = [k for k in VERDICT_KEYS if k in old]
         assert {k: fresh.get(k) for k in keys} == {k: old[k] for k in keys}, res["evidence"]
+        gates = {k: g["passed"] for k, g in old.get("regression", {}).items()}
+        assert {k: g["passed"] for k, g in fresh.get("regression", {}).items()} == gates
+        for k in TORCH_FREE_KEYS:
+            if k in old:
+                diff = differences(old[k], fresh.get(k), f".{k}")
+                assert not diff, f"{res['evidence']}: {diff[:3]}"
         return
     diff = differences(old, fresh)
     assert not diff, (

@@ -55,10 +55,12 @@ The statistical procedure, fixed before any measurement was run:
 * **Sample size for an accuracy** (theorem_3, corollary_1): on a geometric grid of ``|D|``,
   ``N(eps)`` is the smallest ``|D|`` from which the seed-mean error stays ``<= eps`` on
   the rest of the grid, interpolated log-linearly between the two grid points around the
-  crossing; ``inf`` when the largest ``|D|`` does not reach ``eps``. The seed counts of the
-  ``N(eps)`` fits are set by their power (``proofs_check.rates.power``: the smallest count at
-  which each kind of fit gives its intended verdict in at least 80% of replications on
-  learners built to satisfy and to violate the claim).
+  crossing; ``inf`` when the largest ``|D|`` does not reach ``eps``. How much power each
+  kind of ``N(eps)`` fit has at a seed count is measured by ``proofs_check.rates.power``
+  (the fraction of replications giving the intended verdict on learners built to satisfy
+  and to violate the claim): corollary_1's ``K_seeds`` is the smallest count of its table at
+  which both ``K`` learners reach 80%; the near-tie seeds (32) predate the table, which
+  reports their power; the fixed-instance and paper-regime fits run at the profile's seeds.
 """
 
 from __future__ import annotations
@@ -467,11 +469,15 @@ def _fast_positive_means(x: np.ndarray, Y: np.ndarray, x_max: float):
     return fast
 
 
-def with_multiplicity(fits: Sequence[Fit]) -> list[Fit]:
-    """The multiplicity allowance of a headline that is the worst of ``m = len(fits)`` fits
-    (module docstring): each fit ``inconsistent`` at 95% is redecided with the rule's CIs at
-    level ``1 - 0.05 / m``; the others are returned as they are."""
-    m = len(fits)
+def with_multiplicity(fits: Sequence[Fit], family_size: int | None = None) -> list[Fit]:
+    """The multiplicity allowance of a headline that is the worst of ``m`` fits (module
+    docstring): each fit ``inconsistent`` at 95% is redecided with the rule's CIs at level
+    ``1 - 0.05 / m``; the others are returned as they are. ``m`` is ``family_size`` when
+    given (the number of fits *tested* for the headline, where only some of them enter it,
+    e.g. fixed-instance fits that enter only when inconsistent), else ``len(fits)``."""
+    m = len(fits) if family_size is None else int(family_size)
+    if m < len(fits):
+        raise ValueError(f"family_size = {m} < the {len(fits)} fits given")
     out = []
     for f in fits:
         refit = getattr(f, "_refit", None)

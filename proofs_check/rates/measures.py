@@ -110,6 +110,9 @@ __all__ = [
 ]
 
 CLAIMED = {"D": -0.5, "C": 0.5, "eps": 2.0, "T_sc": 4.0, "K": 1.0}
+#: theorem_3's headline family: 4 near-tie fits (1/eps and T, cost and reward families) and
+#: 7 fixed-instance fits that enter only when inconsistent (``measure_thm3``).
+THM3_FAMILY = 11
 LIMIT = "limit: exact FQE / exact (lexicographic) optimum on the empirical model"
 PAPER_EST = (
     "paper: xi=0.7, beta=1, exact tabular IQL/LexiSafe on the empirical model vs on the true "
@@ -280,13 +283,25 @@ def _fit_knob_sc(sw, q, qname, regime, claimed, knob_x) -> Fit:
 
 # ----------------------------------------------------------------------------- assembling
 def _finish(
-    cid, profile, comps_head, comps_paper, comps_extra, bias, t0, sweeps, nts=(), comps_est=()
+    cid,
+    profile,
+    comps_head,
+    comps_paper,
+    comps_extra,
+    bias,
+    t0,
+    sweeps,
+    nts=(),
+    comps_est=(),
+    head_family: int | None = None,
 ) -> dict:
     """Combine (module docstring): the headline is the worst of ``comps_head``, the paper
     regime the worst of ``comps_paper`` (its total error), each with the multiplicity
-    allowance of ``fitting.with_multiplicity``; ``comps_est`` (the paper regime's estimation
-    error alone) and ``comps_extra`` are reported components."""
-    comps_head = with_multiplicity(comps_head)
+    allowance of ``fitting.with_multiplicity`` (``head_family``: the number of fits tested
+    for the headline, where falsify-only fits enter it only when inconsistent); ``comps_est``
+    (the paper regime's estimation error alone) and ``comps_extra`` are reported
+    components."""
+    comps_head = with_multiplicity(comps_head, family_size=head_family)
     comps_paper = with_multiplicity(comps_paper)
     comps_est = list(comps_est)
     head = worst_verdict([f.verdict for f in comps_head])
@@ -473,10 +488,12 @@ def _theorem(cid: str, q: str, profile: str | None, C_key: str, sweeps: tuple[st
         if C_key == "C":
             lst += [_fit_knob(DA, qq, reg, CLAIMED["C"], 2.0, C_key)]
         lst += [_fit_knob(sw, qq, reg, 2.0, 2.0, C_key) for sw in (DT, TA, TC)]
+    family = len(head) + len(fixed)
     head += [f for f in fixed if f.verdict == "inconsistent"]
     extra = [f for f in fixed if f.verdict != "inconsistent"] + extra
     bias = _biases([DC, DA, DT, TA, TC], f"{q}_paper_bias")
-    res = _finish(cid, p, head, paper, extra, bias, t0, [DC, DA, DT, TA, TC], nts, est)
+    res = _finish(cid, p, head, paper, extra, bias, t0, [DC, DA, DT, TA, TC], nts, est,
+                  head_family=family)  # fmt: skip
     res["decomposition"] = _decomposition([DC, DA, TC], q, prof)
     write_json(res["written"]["evidence"], res)
     return res
@@ -613,9 +630,15 @@ def _fit_T_near_tie(nts: list[NearTie], q: str) -> Fit:
                  quantity=q, sweep=[nt.name for nt in nts], fixed={"C": nts[0].fixed["C"]},
                  pair_eps=eps)  # fmt: skip
 
+    full = int(np.isfinite(chained_n_for_eps(N, _nt_curve(Y), eps)).sum())
+
     def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # a resample whose chain ends before the full sample's measures a slope over a
+        # shorter T range, another quantity: its slope is undefined (the CI then is too)
         Ns = chained_n_for_eps(N, _nt_curve(Yb), eps)
         ok = np.isfinite(Ns)
+        if ok.sum() < full:
+            return Ts[:0], Ns[:0]
         return Ts[ok], Ns[ok]
 
     return fit_statistic(Ts, Y, stat, CLAIMED["T_sc"], name=name, knob="T", extra=extra,
@@ -669,6 +692,8 @@ def measure_thm3(profile: str | None = None) -> dict:
     fixed = head
     for f in fixed:
         f.extra["regime"] = LIMIT + " (fixed instances: falsify only)"
+    if len(near) + len(fixed) != THM3_FAMILY:
+        raise AssertionError(f"theorem_3 tests {len(near) + len(fixed)} fits, not {THM3_FAMILY}")
     head = near + [f for f in fixed if f.verdict == "inconsistent"]
     extra = [f for f in fixed if f.verdict != "inconsistent"]
     bias = {
@@ -689,6 +714,7 @@ def measure_thm3(profile: str | None = None) -> dict:
         [gC, gc, aC, gT, aT, cT],
         nts,
         est,
+        head_family=THM3_FAMILY,
     )
 
 

@@ -16,18 +16,23 @@ behaviour policy, ``|E_D[r] - E_{d^{pi_b}}[r]| / (1 - gamma)``, a mean of iid ro
   fit (claimed 1) should be ``consistent``;
 * ``K_quad``: from ``|D| / K^2`` rows: ``N(eps) ~ K^2``: the ``K`` fit should be
   ``inconsistent``;
-* ``T_chain_below`` / ``T_chain_above``: at ``x`` in ``XT`` = 1, 1.5, 2, 3, the estimate from
-  ``|D| / x^p`` rows times ``x`` (an error ``x^(1 + p/2) |D|^-1/2``, so no single eps is reached
-  at every ``x`` and theorem_3's chained ``T`` fit, ``measures._fit_T_near_tie``, is needed):
-  ``p = 0`` gives ``N(eps) ~ x^2``, below the claimed 4 (``consistent``); ``p = 4`` gives
-  ``x^6`` (``inconsistent``).
+* ``T_chain_below`` / ``T_chain_at`` / ``T_chain_above``: at ``x`` in ``XT`` = 1, 1.5, 2, 3, the
+  estimate from ``|D| / x^p`` rows of a dataset of that ``x``'s own, times ``x`` (an error
+  ``x^(1 + p/2) |D|^-1/2``, so no single eps is reached at every ``x`` and theorem_3's chained
+  ``T`` fit, ``measures._fit_T_near_tie``, is needed): ``p = 0`` gives ``N(eps) ~ x^2``, below
+  the claimed 4 (``consistent``); ``p = 2`` gives ``x^4``, the claim itself (``consistent``
+  only with a CI narrow enough); ``p = 4`` gives ``x^6`` (``inconsistent``).
+
+Each fit is decided with the multiplicity allowance of the headline it stands for
+(:data:`FAMILY`), as the ledger decides it.
 
 The procedure: replication ``r`` of a seed count ``n`` draws its ``n`` datasets from
 ``SeedSequence([REPLICATION_ENTROPY, r, s])``, ``s < n``; the fits are
 ``measures._fit_eps``, ``measures._fit_knob_sc`` and ``measures._fit_T_near_tie``, the same
 functions and rule as the ledger's; the power of a learner is the fraction of replications
 giving its intended verdict. The design target, the conventional one: at least 80% for each
-learner. A
+learner (with 20 replications a power of 16/20 has a binomial 95% interval of about
+[0.56, 0.94], so the table separates seed counts coarsely). A
 rate entry whose ``N(eps)`` fits run at a seed count below the smallest one meeting it
 is read with the measured power in mind (``README.md``).
 
@@ -66,8 +71,13 @@ INTENDED = {
     "K_lin": "consistent",
     "K_quad": "inconsistent",
     "T_chain_below": "consistent",
+    "T_chain_at": "consistent",
     "T_chain_above": "inconsistent",
 }
+#: The size of the headline each learner's fit stands for, for the multiplicity allowance
+#: (``fitting.with_multiplicity``): theorem_3's headline tests 4 near-tie fits and 7
+#: fixed-instance ones (``measures.THM3_FAMILY``); corollary_1's is its one K fit.
+FAMILY = {k: (1 if k.startswith("K_") else 11) for k in INTENDED}
 TARGET = 0.8
 
 
@@ -79,13 +89,18 @@ def _instance() -> tuple[Any, np.ndarray, float]:
     return m, pi, J
 
 
-def _sums(rep: int, n_seeds: int) -> list[np.ndarray]:
+def _sums(rep: int, n_seeds: int, stream: int | None = None) -> list[np.ndarray]:
+    """Per seed, the running sums of one dataset's rewards; ``stream`` (the knob index of a
+    chained learner) gives each knob value datasets of its own."""
     m, pi, _ = _instance()
+    key = [] if stream is None else [stream]
     return [
         np.cumsum(
             sample_dataset(
                 m, pi, int(N[-1]), mode="iid",
-                rng=np.random.default_rng(np.random.SeedSequence([REPLICATION_ENTROPY, rep, s])),
+                rng=np.random.default_rng(
+                    np.random.SeedSequence([REPLICATION_ENTROPY, rep, s, *key])
+                ),
             ).rewards
         )
         for s in range(n_seeds)
@@ -112,11 +127,14 @@ class _Sweep:
         self.settings = [type("V", (), {"knob": knob, "value": v})() for v in values]
 
 
-def fits(sums: Sequence[np.ndarray]) -> dict[str, Any]:
-    """The four learners' fits (module docstring) on one replication's datasets."""
+def fits(rep: int, n_seeds: int) -> dict[str, Any]:
+    """The learners' fits (module docstring) on replication ``rep``'s datasets, each with
+    the multiplicity allowance of the headline it stands for (:data:`FAMILY`)."""
+    from .fitting import with_multiplicity
     from .measures import _fit_eps, _fit_knob_sc, _fit_T_near_tie
     from .sweeps import NearTie
 
+    sums = _sums(rep, n_seeds)
     sw, swk = _Sweep("-", [0]), _Sweep("K", KS)
     root = errors(sums)
     quarter = errors(sums, lambda n: np.sqrt(100.0 * n))
@@ -126,34 +144,40 @@ def fits(sums: Sequence[np.ndarray]) -> dict[str, Any]:
 
     lin, quad = by_k(1.0), by_k(2.0)
 
+    # the near-tie families at each T have datasets of their own: so do the chained learners
+    per_x = [_sums(rep, n_seeds, stream=k + 1) for k in range(len(XT))]
+
     def chained(power: float) -> Any:
         nts = [
             NearTie(f"power_T{x:g}", "D", N.astype(float), (1.0,),
-                    (x * errors(sums, lambda n, x=x: n / x**power))[:, None, :],
+                    (x * errors(per_x[k], lambda n, x=x: n / x**power))[:, None, :],
                     np.full(N.size, np.nan), [], {"C": 1.0, "T": x}, 0.0)
-            for x in XT
+            for k, x in enumerate(XT)
         ]  # fmt: skip
         return _fit_T_near_tie(nts, f"x |D|/x^{power:g} rows")
 
-    return {
+    out = {
         "eps_root": _fit_eps(sw, lambda _: root[:, None, :], "plug-in", "power", i=0),
         "eps_quarter": _fit_eps(sw, lambda _: quarter[:, None, :], "quarter-rate", "power", i=0),
         "K_lin": _fit_knob_sc(swk, lambda _: lin, "|D|/K rows", "power", 1.0, list(KS)),
         "K_quad": _fit_knob_sc(swk, lambda _: quad, "|D|/K^2 rows", "power", 1.0, list(KS)),
         "T_chain_below": chained(0.0),
+        "T_chain_at": chained(2.0),
         "T_chain_above": chained(4.0),
     }
+    return {k: with_multiplicity([f], family_size=FAMILY[k])[0] for k, f in out.items()}
 
 
 def verdicts(n_seeds: int, rep: int = 0) -> dict[str, Any]:
-    """The four fits of replication ``rep`` at ``n_seeds`` seeds."""
-    return fits(_sums(rep, n_seeds))
+    """The fits of replication ``rep`` at ``n_seeds`` seeds."""
+    return fits(rep, n_seeds)
 
 
 def power_table(seeds: Sequence[int], reps: int) -> dict[str, Any]:
     """Per seed count: each learner's verdict counts over ``reps`` replications and its
-    power (the fraction with the intended verdict); ``meets_target`` when all four reach
-    :data:`TARGET`; ``smallest_meeting_target`` over the counts given."""
+    power (the fraction with the intended verdict); ``meets_target`` when all of them reach
+    :data:`TARGET`; ``smallest_meeting_target`` over the counts given (``None`` if none)."""
+    seeds = sorted({int(n) for n in seeds})
     table: dict[str, Any] = {}
     for n in seeds:
         t0 = time.perf_counter()
@@ -170,12 +194,19 @@ def power_table(seeds: Sequence[int], reps: int) -> dict[str, Any]:
         )
         log.info("power at %d seeds over %d replications: %s", n, reps, powers)
     ok = [int(n) for n in seeds if table[str(n)]["meets_target"]]
+    by_learner = {
+        k: next((int(n) for n in seeds if table[str(n)]["power"][k] >= TARGET), None)
+        for k in INTENDED
+    }
     return dict(
         intended=INTENDED,
+        family=FAMILY,
         target=TARGET,
         reps=reps,
+        seeds=[int(n) for n in seeds],
         table=table,
         smallest_meeting_target=min(ok) if ok else None,
+        smallest_by_learner=by_learner,
     )
 
 

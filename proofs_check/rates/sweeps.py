@@ -121,9 +121,9 @@ PROFILES: dict[str, dict[str, Any]] = {
         lexi_iter=20,
         near_tie=dict(seeds=32, c0=(0.25, 0.5, 1.0), n_knob=10_000, gamma=0.9, C_ref=8.0),
         K_margin=0.1,
-        # the smallest seed count at which the N(eps) fits reach 80% power both ways on the
-        # power instance (proofs_check.rates.power); the near-tie seeds meet it too
-        K_seeds=32,
+        # the smallest seed count of proofs_check.rates.power's table (8, 24, 32, 64) at which
+        # both K learners reach 80% power (results/rates/ci/power.json)
+        K_seeds=24,
     ),
     "thorough": dict(
         seeds=24,
@@ -658,7 +658,7 @@ def near_tie_sweep(target: str, knob: str, profile: str, T: float | None = None)
     if knob == "D":
         xs = N.astype(float)
         points = [(gamma_d, nt["C_ref"], int(n)) for n in N]
-        fixed = {"C": nt["C_ref"], "T": 1.0 / (1.0 - gamma_d)}
+        fixed = {"C": nt["C_ref"], "T": 1.0 / (1.0 - gamma_d) if T is None else float(T)}
     elif knob == "C":
         xs = np.asarray(prof["C"], dtype=float)
         points = [(nt["gamma"], float(C), int(nt["n_knob"])) for C in xs]
@@ -707,8 +707,8 @@ def near_tie_sweep(target: str, knob: str, profile: str, T: float | None = None)
                         unseen_pairs=q["unseen_pairs"],
                     )
                 )
-        T = 1.0 / (1.0 - gamma)
-        bound[k] = np.sqrt(C) * T**2 * np.sqrt(q["S"] * q["A"] / n)  # r_max = c_max = 1
+        horizon = 1.0 / (1.0 - gamma)
+        bound[k] = np.sqrt(C) * horizon**2 * np.sqrt(q["S"] * q["A"] / n)  # r_max = c_max = 1
     return NearTie(name, knob, xs, c0s, Y, bound, rows, fixed, time.perf_counter() - t0)
 
 

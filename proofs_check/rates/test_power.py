@@ -114,9 +114,35 @@ def test_chained_n_for_eps_recovers_the_knob_exponent_and_ends_at_an_unreachable
     assert np.isnan(chained_n_for_eps(n, flat, _pair_eps(flat))[2])
 
 
+def test_the_committed_power_table_sets_the_k_seeds_and_is_the_table_of_this_code():
+    """corollary_1's K sweep runs at the smallest count of the table at which both K
+    learners reach the target; the near-tie seeds' power is what the table reports (it is
+    below the target for the quarter-rate learner: README)."""
+    rec = json.loads(POWER_JSON.read_text())
+    first = rec["smallest_by_learner"]
+    assert first["K_lin"] is not None and first["K_quad"] is not None
+    assert int(CI["K_seeds"]) == max(first["K_lin"], first["K_quad"])
+    assert str(int(CI["near_tie"]["seeds"])) in rec["table"]
+    assert rec["family"] == power.FAMILY and rec["intended"] == power.INTENDED
+
+
+def test_the_committed_budget_ladder_sets_the_corrected_deep_budget():
+    from proofs_check.rates.sweeps import DEEP_PROFILES
+
+    rec = json.loads((RESULTS_DIR / "ci" / "deep_budget_corrected.json").read_text())
+    prof = DEEP_PROFILES["ci"]
+    assert rec["chosen"] == prof["steps"]["corrected"]
+    below = [r for r in rec["ladder"] if r["steps"] < rec["chosen"]]
+    assert all(not r["passed"] for r in below)
+    assert next(r for r in rec["ladder"] if r["steps"] == rec["chosen"])["passed"]
+    # the ladder scales the phases with the count: a third of the updates each
+    assert 3 * prof["corrected"]["phase_steps"] == prof["steps"]["corrected"]
+    assert 3 * prof["corrected"]["beta_anneal_steps"] == prof["steps"]["corrected"]
+
+
 @pytest.mark.slow
 def test_power_table_is_the_committed_one():
     rec = json.loads(POWER_JSON.read_text())
-    seeds = int(CI["near_tie"]["seeds"])
-    got = power.power_table([seeds], int(rec["reps"]))
-    assert got["table"][str(seeds)]["counts"] == rec["table"][str(seeds)]["counts"]
+    got = power.power_table(rec["seeds"], int(rec["reps"]))
+    for n in rec["seeds"]:
+        assert got["table"][str(n)]["counts"] == rec["table"][str(n)]["counts"], n
