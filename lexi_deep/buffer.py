@@ -127,6 +127,16 @@ def get_field(dataset: Any, key: str, default: Any = None) -> Any:
         return getattr(dataset, key, default)
 
 
+def _flags(key: str, arr: np.ndarray, n: int) -> np.ndarray:
+    """``arr`` as ``(n,)`` booleans if it is ``(n,)`` or ``(n, 1)`` of 0/1, else a named error."""
+    if arr.shape not in ((n,), (n, 1)):
+        raise _fail(key, f"expected ({n},) booleans (0/1), got shape {arr.shape}")
+    if not np.isin(arr, (0, 1)).all():
+        bad = np.unique(arr[~np.isin(arr, (0, 1))])[:3]
+        raise _fail(key, f"expected booleans (0/1), got values such as {bad.tolist()}")
+    return arr.reshape(n).astype(bool)
+
+
 def trajectory_ids(terminals: np.ndarray, timeouts: np.ndarray) -> np.ndarray:
     """Trajectory index of each row: a trajectory ends at a row with ``terminal or timeout``."""
     ends = np.asarray(terminals, bool) | np.asarray(timeouts, bool)
@@ -143,10 +153,12 @@ def safe_trajectory_mask(dataset: Any, kappa_episode: Any) -> np.ndarray:
     if costs.ndim != 2:
         raise _fail("costs", f"expected shape ({n},) or ({n}, K), got {costs.shape}")
     _finite("costs", costs)
-    ends = {k: _array(k, get_field(dataset, k), bool) for k in ("terminals", "timeouts")}
+    ends = {k: _array(k, get_field(dataset, k)) for k in ("terminals", "timeouts")}
     for key, arr in (("costs", costs), *ends.items()):
         if len(arr) != n:
             raise _fail(key, f"has {len(arr)} rows, actions has {n}")
+    for key, arr in ends.items():
+        ends[key] = _flags(key, arr, n)
     try:
         kappa = np.broadcast_to(np.asarray(kappa_episode, dtype=np.float64), (costs.shape[1],))
     except (TypeError, ValueError) as exc:
@@ -278,8 +290,7 @@ class ReplayBuffer:
         costs = costs[:, None] if costs.ndim == 1 else costs
         if costs.ndim != 2:
             raise _fail("costs", f"expected shape ({n},) or ({n}, K), got {costs.shape}")
-        if term.shape not in ((n,), (n, 1)) or not np.isin(term, (0, 1)).all():
-            raise _fail("terminals", f"expected ({n},) booleans (0/1), got shape {term.shape}")
+        _flags("terminals", term, n)
         for key, arr in (
             ("observations", obs),
             ("next_observations", next_obs),

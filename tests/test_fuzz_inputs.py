@@ -26,6 +26,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lexi_deep import DeviceUnavailableError, LexiSafeConfig, ReplayBuffer, train
+from lexi_deep.buffer import safe_trajectory_mask
 from lexi_tabular import (
     InfeasibleError,
     InvalidCMDPError,
@@ -441,7 +442,7 @@ def test_truncated_files_give_named_errors(scratch, keep, suffix, dsrl):
 @pytest.mark.parametrize("base", ["tabular", "continuous"])
 def test_every_data_break_alone_gives_named_errors(base):
     """Each break of ``DATA_BREAKS`` applied to each key alone, through the validating
-    constructors (the table beside the random searches)."""
+    constructors and BC-Safe's trajectory filter (the table beside the random searches)."""
     arrays0 = TABULAR if base == "tabular" else CONTINUOUS
     n_named = 0
     for key in sorted(arrays0):
@@ -449,7 +450,10 @@ def test_every_data_break_alone_gives_named_errors(base):
             arrays = {k: np.array(v) for k, v in arrays0.items()}
             arrays[key] = brk(arrays[key], 3)
             arrays = {k: v for k, v in arrays.items() if v is not None}
-            calls = [lambda a=arrays: ReplayBuffer(a)]
+            calls = [
+                lambda a=arrays: ReplayBuffer(a),
+                lambda a=arrays: safe_trajectory_mask(a, 1.0),
+            ]
             if base == "tabular":
                 calls.append(lambda a=arrays: OfflineDataset.from_dict(a, SIZES))
             else:
