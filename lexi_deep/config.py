@@ -122,6 +122,14 @@ class LexiSafeConfig:
     """Upper clamp of the Gaussian policy's log standard deviation (continuous actions)."""
     n_agents: int = 1
     """Independent agents trained as one batched computation (stacked ensembles)."""
+    agent_gamma: tuple[float, ...] | None = None
+    """One discount factor per agent (length ``n_agents``) in place of ``gamma``: agents at
+    several horizons as one batched run (critic-based trainers: LexiSafe, IQL). None = ``gamma``
+    for every agent."""
+    agent_kappa: tuple[float, ...] | None = None
+    """Per-agent thresholds in place of ``kappa``, agent-major: agent g's kappa_j at ``g * K +
+    j`` (length ``n_agents * K``, K = ``len(kappa)``; LexiSafe only). None = ``kappa`` for every
+    agent."""
     seed: int = 0
     """Seed of parameter initialisation and minibatch sampling."""
     device: str = "cpu"
@@ -237,6 +245,23 @@ class LexiSafeConfig:
                 "cost_order",
                 f"must be a permutation of 0..{len(self.kappa) - 1} (one entry per kappa)",
             )
+        if self.agent_gamma is not None:
+            object.__setattr__(self, "agent_gamma", tuple(float(g) for g in self.agent_gamma))
+            need(
+                len(self.agent_gamma) == self.n_agents
+                and all(0.0 <= g < 1.0 for g in self.agent_gamma),
+                "agent_gamma",
+                f"must be {self.n_agents} discount factors (one per agent), each in [0, 1)",
+            )
+        if self.agent_kappa is not None:
+            object.__setattr__(self, "agent_kappa", tuple(float(k) for k in self.agent_kappa))
+            need(
+                len(self.agent_kappa) == self.n_agents * len(self.kappa)
+                and all(not math.isnan(k) for k in self.agent_kappa),
+                "agent_kappa",
+                f"must be n_agents * K = {self.n_agents} * {len(self.kappa)} thresholds "
+                "(agent-major), none NaN",
+            )
         need(0.0 < self.alpha <= 1.0, "alpha", "must lie in (0, 1]")
         need(
             math.isfinite(self.lambda_init) and self.lambda_init >= 0,
@@ -297,6 +322,24 @@ class LexiSafeConfig:
     def n_costs(self) -> int:
         """K, the number of cost columns (``len(kappa)``)."""
         return len(self.kappa)
+
+    @property
+    def gammas(self) -> tuple[float, ...]:
+        """Each agent's discount factor (``agent_gamma``, else ``gamma`` for all)."""
+        return self.agent_gamma if self.agent_gamma is not None else (self.gamma,) * self.n_agents
+
+    @property
+    def kappas(self) -> tuple[tuple[float, ...], ...]:
+        """Each agent's thresholds ``(n_agents, K)`` (``agent_kappa``, else ``kappa``)."""
+        if self.agent_kappa is None:
+            return (self.kappa,) * self.n_agents
+        K = self.n_costs
+        return tuple(self.agent_kappa[g * K : (g + 1) * K] for g in range(self.n_agents))
+
+    @property
+    def per_agent(self) -> bool:
+        """Whether ``agent_gamma`` or ``agent_kappa`` is set."""
+        return self.agent_gamma is not None or self.agent_kappa is not None
 
     @property
     def order(self) -> tuple[int, ...]:

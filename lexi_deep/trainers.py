@@ -214,6 +214,10 @@ class IQLTrainer:
         M = critics.n_objectives
         self.device = next(policy.parameters()).device
         self.xi = torch.tensor([config.xi_reward] + [config.xi_cost] * (M - 1), device=self.device)
+        # the TD discount: the scalar gamma, or one per agent broadcast over (G, T, M, N)
+        self.gamma: float | torch.Tensor = config.gamma
+        if config.agent_gamma is not None:
+            self.gamma = torch.tensor(config.agent_gamma, device=self.device).view(-1, 1, 1, 1)
         self.step = 0
 
     n_policy_phases = 1
@@ -237,7 +241,7 @@ class IQLTrainer:
         # gradients are those of q_sum + v_sum): Q's activations are still in cache.
         q = crit.q_values(batch.obs, batch.act)
         q_loss = td_loss(
-            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], cfg.gamma
+            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], self.gamma
         ).mean(-1)  # (G, T, M)
         q_sum = q_loss.sum()
         info = {"q_loss": _check("q_loss", q_sum, self.step)}
@@ -341,7 +345,10 @@ class LexiSafeTrainer(IQLTrainer):
         super().__init__(config, policy, critics)
         self.K = K
         G = config.n_agents
+        # (K,), or (G, K) with per-agent thresholds; kappa[..., i] is cost i's for every agent
         self.kappa = torch.tensor(config.kappa, device=self.device)
+        if config.agent_kappa is not None:
+            self.kappa = torch.tensor(config.kappas, device=self.device)
         self.lam = torch.full((G, K), float(config.lambda_init), device=self.device)
         self.c_tilde = torch.zeros(G, K, device=self.device)
         self.c_tilde_started = False
@@ -411,7 +418,7 @@ class LexiSafeTrainer(IQLTrainer):
             v_next, _ = self._policy_values(batch.next_obs, target=True)  # (G, M, N)
         q = self.fqe.q_values(batch.obs, batch.act)  # (G, T, M, N)
         loss = td_loss(
-            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], cfg.gamma
+            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], self.gamma
         ).mean(-1)
         total = loss.sum()
         info = {"fqe_loss": _check("fqe_loss", total, self.step) / cfg.n_agents}
@@ -532,13 +539,13 @@ class LexiSafeTrainer(IQLTrainer):
             info[f"policy_loss_cost{cfg.order[j]}"] = self._cost_phase(j, batch, adv)
             self.phase_step += 1
             i = cfg.order[j]
-            met = bool((self.c_tilde[:, i] <= self.kappa[i]).all())
+            met = bool((self.c_tilde[:, i] <= self.kappa[..., i]).all())
             if (
                 met and self.phase_step >= cfg.phase_min_steps
             ) or self.phase_step >= cfg.phase_steps:
                 if cfg.hold_slack is not None:  # the stage's held threshold b_i
                     self.b[:, i] = torch.maximum(
-                        self.kappa[i].expand(cfg.n_agents), self.c_tilde[:, i] + cfg.hold_slack
+                        self.kappa[..., i].expand(cfg.n_agents), self.c_tilde[:, i] + cfg.hold_slack
                     )
                     self.held[i] = True
                 self.phase, self.phase_step = self.phase + 1, 0
@@ -654,6 +661,12 @@ def build_trainer(
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm = {algorithm!r}: expected one of {ALGORITHMS}")
+    if config.agent_kappa is not None and algorithm != "lexisafe":
+        raise ValueError(f"agent_kappa: per-agent thresholds are LexiSafe's only, not {algorithm}")
+    if config.agent_gamma is not None and algorithm not in ("lexisafe", "iql", "weighted_iql"):
+        raise ValueError(
+            f"agent_gamma: per-agent discounts are for the IQL-critic trainers, not {algorithm}"
+        )
     device = resolve_device(config.device)
     gen = torch.Generator().manual_seed(config.seed)
     policy = build_policy(config, obs_dim, action_dim, discrete, gen, max_action).to(device)

@@ -13,7 +13,7 @@ import os
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -167,8 +167,15 @@ def check_kappa_on_data(config: LexiSafeConfig, dataset: Any, buffer: ReplayBuff
     trainer's own ``C_hat`` is an expectile of the behaviour's cost values, which is at
     least this least value, so it stays above such a ``kappa`` whatever the policy does.)
     Nothing is checked for observation-feature datasets (their least achievable value is
-    not computable exactly) nor above ``KAPPA_CHECK_MAX_PAIRS`` state-action pairs.
+    not computable exactly) nor above ``KAPPA_CHECK_MAX_PAIRS`` state-action pairs. With
+    per-agent ``agent_gamma`` / ``agent_kappa`` each distinct (gamma, kappa) is checked.
     """
+    if config.per_agent:
+        found = []
+        for g, k in sorted(set(zip(config.gammas, config.kappas, strict=True))):
+            one = replace(config, gamma=g, kappa=k, agent_gamma=None, agent_kappa=None, n_agents=1)
+            found += check_kappa_on_data(one, dataset, buffer)
+        return found
     states = get_field(dataset, "states")
     if states is None or buffer.n_states is None or not buffer.discrete:
         return []

@@ -80,11 +80,11 @@ _DEEP_CONDITION = (
 )
 #: The deep regime of the rate claims (``proofs_check.rates.deep``).
 _DEEP = (
-    "deep LexiSafe (lexi_deep.train, one-hot states, seeds x |D| batched as agents, each on its "
-    "own dataset) on iid datasets of a garnet with binding thresholds, evaluated exactly on the "
-    "true CMDP against solve_lexicographic (Support(pi_b) and unrestricted); per point total = "
-    "infinite-data bias + estimation + approximation (deep minus the exact tabular algorithm "
-    "on the same data); paper regime (the verdict) and LexiSafeConfig.corrected() (a "
+    "deep LexiSafe (lexi_deep.train, one-hot states, seeds x sweep points batched as agents, each "
+    "on its own dataset) on iid datasets of a garnet with binding thresholds, evaluated exactly "
+    "on the true CMDP against solve_lexicographic (Support(pi_b) and unrestricted); per point "
+    "total = infinite-data bias + estimation + approximation (deep minus the exact tabular "
+    "algorithm on the same data); paper regime (the verdict) and LexiSafeConfig.corrected() (a "
     "component); rule v2 of proofs_check.rates.fitting: "
 )
 
@@ -505,9 +505,9 @@ _MAIN: tuple[Claim, ...] = (
         "theorem_1",
         "theorem_1",
         "the policy LexiSafe outputs, trained with neural networks on |D| rows: "
-        "max_j (J_cj(pi) - kappa_j)^+ = O(|D|^-1/2)",
+        "max_j (J_cj(pi) - kappa_j)^+ = O(sqrt(C) (1-gamma)^-2 |D|^-1/2)",
         "asymptotic rate",
-        _DEEP + "violation of the final policy vs |D| (K = 1)",
+        _DEEP + "violation of the final policy vs |D|, and at fixed |D| vs C and vs T (K = 1)",
         "inconsistent",
         condition=_DEEP_CONDITION,
     ),
@@ -586,9 +586,10 @@ _MAIN: tuple[Claim, ...] = (
         "theorem_2",
         "theorem_2",
         "the policy LexiSafe outputs, trained with neural networks on |D| rows: "
-        "J_r(pi*) - J_r(pi) = O(|D|^-1/2)",
+        "J_r(pi*) - J_r(pi) = O(sqrt(C) (1-gamma)^-2 |D|^-1/2)",
         "asymptotic rate",
-        _DEEP + "suboptimality (positive part) of the final policy vs |D| (K = 1)",
+        _DEEP + "suboptimality (positive part) of the final policy vs |D|, and at fixed |D| vs C "
+        "and vs T (K = 1)",
         "inconsistent",
         condition=_DEEP_CONDITION,
     ),

@@ -174,6 +174,8 @@ PROBES = {
     "log_std_min": (1.5, _std),
     "log_std_max": (-0.5, _std),
     "n_agents": (2, lambda c: _run(c, 0).trainer.lam.shape),
+    "agent_gamma": ((0.5,), lambda c: _run(c, 1).history[0]["q_loss"]),
+    "agent_kappa": ((0.1, 3.0), _lam),
     "seed": (7, lambda c: _params_after(c, 0)),
     "device": ("cuda", _device),
     "cost_estimate": ("policy", lambda c: _run(c, 1).history[0]["c_hat0"]),
@@ -200,6 +202,52 @@ PROBES = {
     ),
     "awr_normalize": (True, lambda c: _run(c, 1).history[0]["policy_loss_reward"]),
 }
+
+
+def _agent_params(trainer, g):
+    """Agent ``g``'s slice of every stacked parameter of the policy and the critics."""
+    mods = (trainer.policy, trainer.critics)
+    return torch.cat([p.detach()[g].reshape(-1) for m in mods for p in m.parameters()])
+
+
+def test_per_agent_discounts_and_thresholds_match_separate_runs():
+    """Agents with their own ``gamma`` and ``kappa`` in one batched run (``agent_gamma``,
+    ``agent_kappa``) are, agent by agent, the runs with that ``gamma`` / ``kappa`` for every
+    agent (interleaved schedule: agents share no statistic)."""
+    cfg = dataclasses.replace(BASE, n_agents=2, lambda_init=0.0)
+    mixed = dataclasses.replace(cfg, agent_gamma=(0.5, 0.9), agent_kappa=(0.1, 3.0, 2.0, 0.2))
+    t = _run(mixed, 4).trainer
+    for g, (gamma, kappa) in enumerate([(0.5, (0.1, 3.0)), (0.9, (2.0, 0.2))]):
+        alone = _run(dataclasses.replace(cfg, gamma=gamma, kappa=kappa), 4).trainer
+        torch.testing.assert_close(_agent_params(t, g), _agent_params(alone, g))
+        torch.testing.assert_close(t.lam[g], alone.lam[g])
+    # control: the same agent with the other agent's discount is another run
+    other = _run(dataclasses.replace(cfg, gamma=0.9, kappa=(0.1, 3.0)), 4).trainer
+    assert not torch.allclose(_agent_params(t, 0), _agent_params(other, 0))
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(agent_gamma=(0.5,)), "agent_gamma"),
+        (dict(agent_gamma=(0.5, 1.0)), "agent_gamma"),
+        (dict(agent_kappa=(0.1, 0.2, 0.3)), "agent_kappa"),
+        (dict(agent_kappa=(0.1, 0.2, float("nan"), 0.3)), "agent_kappa"),
+    ],
+)
+def test_per_agent_fields_are_checked(kw, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(BASE, n_agents=2, **kw)
+
+
+@pytest.mark.parametrize("algorithm", ["bc_all", "coptidice", "cpq"])
+def test_per_agent_fields_are_refused_where_they_would_be_ignored(algorithm):
+    cfg = dataclasses.replace(BASE, n_agents=2, agent_gamma=(0.5, 0.9))
+    with pytest.raises(ValueError, match="agent_gamma"):
+        _run(cfg, 0, algorithm=algorithm)
+    cfg = dataclasses.replace(BASE, n_agents=2, agent_kappa=(0.1, 0.2, 0.3, 0.4))
+    with pytest.raises(ValueError, match="agent_kappa"):
+        _run(cfg, 0, algorithm="iql")
 
 
 def test_probe_table_covers_every_field():

@@ -12,6 +12,14 @@ The procedure, fixed before it was run:
   unrestricted optimum coincide; both are computed and kept).
 * **Data.** Per seed one iid dataset (``(s, a) ~ d^{pi_b}``) of the largest ``|D|``; every
   ``|D|`` uses its first rows (nested). One-hot states.
+* **C and T sweeps** (at ``K1 = min(K)`` costs, fixed ``|D|``, same seeds): *C* -- for each
+  ``C`` of ``prof["C"]`` the behaviour ``behaviour_with_concentrability(m, pi*, C)`` (a full-
+  support mixture of the exact optimum and its anti-policy; the fit's x is the exact
+  concentrability of the comparator), datasets of ``C_N`` rows (``_c_family``); *T* -- the
+  garnet at ``gamma = 1 - 1/T`` for each ``T`` of ``prof["T"]`` (``horizon_family``), with its
+  own binding thresholds and a behaviour holding the comparator's concentrability at
+  ``T_C``, datasets of ``T_N`` rows (``_t_family``). Their agents join the ``K1`` run (per-agent
+  ``agent_gamma`` / ``agent_kappa``); every point gets the same three learners and terms.
 * **Learners, per regime** (``"paper"``: ``LexiSafeConfig`` at the paper's values -- xi = 0.7,
   beta = 1, the open-loop ``E_batch[V^c_IQL]`` cost estimate, the interleaved schedule,
   lambda_lr = 1e-4 -- with the network and optimiser sizes of ``net``; ``"corrected"``:
@@ -31,19 +39,21 @@ The procedure, fixed before it was run:
   ``q(deep) = bias + estimation + approximation`` exactly, with ``bias = q(tabular, true
   model)``, ``estimation = q(tabular, empirical) - bias``, ``approximation = q(deep) -
   q(tabular, empirical)``.
-* **Regression gate** (item 7 of the plan, fixed before measuring): at the smallest ``|D|``
-  the seed mean of ``max(|J_r(deep) - J_r(tab)|, max_j |J_cj(deep) - J_cj(tab)|)`` divided by
-  the value scale ``max(r_max, c_max)/(1-gamma)`` must be ``<= regression_tol`` (0.05, the
-  tolerance of ``tests/test_deep_corrected.py``). A regime that fails it has its
-  approximation term reported as not trusted (the total is measured directly either way).
+* **Regression gate** (fixed before measuring): at the smallest ``|D|`` the seed mean of
+  ``max(|J_r(deep) - J_r(tab)|, max_j |J_cj(deep) - J_cj(tab)|)`` divided by the value scale
+  ``max(r_max, c_max)/(1-gamma)`` must be ``<= regression_tol`` (0.05, the tolerance of
+  ``tests/test_deep_corrected.py``). A regime that fails it has its approximation term
+  reported as not trusted (the total is measured directly either way); the same ratio is
+  read at every point of the C and T sweeps (``approximation_trusted``).
 * **Fits and verdicts** (``fitting``, rule v2, with the multiplicity allowance): the seed
   mean of the violation (theorem_1) / suboptimality (theorem_2) of the deep policy against
-  ``|D|`` (claimed -1/2; floor rule on); theorem_3: ``N(eps)`` of ``max(violation,
-  suboptimality)`` against ``1/eps`` (claimed 2) and the floor rule on the same quantity
-  against ``|D|``; corollary_1: ``N(eps)`` of the largest violation / suboptimality against
-  ``K`` (claimed 1). The entry's verdict is the *paper* regime's (the algorithm the theorems
-  are about); the corrected regime's fits are components with their own verdicts, in the
-  figure.
+  ``|D|`` (claimed -1/2; floor rule on), against ``C`` (claimed +1/2) and against ``T``
+  (claimed +2) at the sweeps' fixed ``|D|`` (the bound's ``sqrt(C) T^2``); theorem_3:
+  ``N(eps)`` of ``max(violation, suboptimality)`` against ``1/eps`` (claimed 2) and the
+  floor rule on the same quantity against ``|D|``; corollary_1: ``N(eps)`` of the largest
+  violation / suboptimality against ``K`` (claimed 1). The entry's verdict is the *paper*
+  regime's (the algorithm the theorems are about); the corrected regime's fits are
+  components with their own verdicts, in the figure.
 """
 
 from __future__ import annotations
@@ -55,9 +65,11 @@ from typing import Any
 import numpy as np
 
 from lexi_tabular import (
+    behaviour_with_concentrability,
     concentrability,
     evaluate,
     garnet,
+    horizon_family,
     lexisafe_corrected_tabular,
     sample_dataset,
     value_iteration,
@@ -118,17 +130,22 @@ def _rows(ds: Any) -> dict[str, np.ndarray]:
     return out
 
 
+def _binding(m: Any, margin: float) -> Any:
+    """``m`` with the binding thresholds of the module docstring, ``kappa_j = least_j + margin
+    (J_cj(pi_r) - least_j)``."""
+    _, pi_r = value_iteration(m)
+    jc_r = evaluate(m, pi_r).J_c
+    least = np.array([evaluate(m, value_iteration(m, nu=j, maximize=False)[1]).J_c[j]
+                      for j in range(m.K)])  # fmt: skip
+    return m.with_thresholds(least + margin * (jc_r - least))
+
+
 def _models(prof: dict[str, Any]):
     g = prof["garnet"]
     Kmax = max(prof["K"])
-    base = garnet(g["S"], g["A"], g["branching"], K=Kmax, gamma=g["gamma"], rng=g["seed"])
-    _, pi_r = value_iteration(base)
-    jc_r = evaluate(base, pi_r).J_c
-    least = np.array([evaluate(base, value_iteration(base, nu=j, maximize=False)[1]).J_c[j]
-                      for j in range(Kmax)])  # fmt: skip
-    kappa = least + prof["margin"] * (jc_r - least)
-    base = base.with_thresholds(kappa)
-    return {K: base.reorder_costs(list(range(K))) for K in prof["K"]}, base
+    raw = garnet(g["S"], g["A"], g["branching"], K=Kmax, gamma=g["gamma"], rng=g["seed"])
+    base = _binding(raw, prof["margin"])
+    return {K: base.reorder_costs(list(range(K))) for K in prof["K"]}, base, raw
 
 
 def _optimum(m: Any, pib: np.ndarray) -> dict[str, Any]:
@@ -156,11 +173,14 @@ def _terms(m: Any, pi: np.ndarray, opt: dict[str, Any]) -> dict[str, Any]:
     )
 
 
-def _config(regime: str, m: Any, prof: dict[str, Any], n_agents: int):
+def _config(regime: str, m: Any, prof: dict[str, Any], n_agents: int, agent_models=None):
     from lexi_deep import LexiSafeConfig
 
     kw = dict(kappa=tuple(float(k) for k in m.kappa), gamma=m.gamma, n_agents=n_agents,
               seed=0, **prof["net"])  # fmt: skip
+    if agent_models is not None:  # agents on models of other horizons (the T sweep)
+        kw["agent_gamma"] = tuple(float(a.gamma) for a in agent_models)
+        kw["agent_kappa"] = tuple(float(k) for a in agent_models for k in a.kappa)
     if regime == "paper":
         return LexiSafeConfig(**kw)
     return LexiSafeConfig.corrected(**kw, **prof["corrected"])
@@ -173,13 +193,13 @@ def _tabular(regime: str, M: Any, pib: np.ndarray, steps: int) -> np.ndarray:
     return np.asarray(lexisafe_corrected_tabular(M, pib, M.kappa).policy)
 
 
-def _deep_policies(regime, m, blocks, prof) -> tuple[list[np.ndarray], float]:
+def _deep_policies(regime, m, blocks, prof, agent_models=None) -> tuple[list[np.ndarray], float]:
     import torch
 
     from lexi_deep import policy_table, train
 
     torch.set_num_threads(1)
-    cfg = _config(regime, m, prof, len(blocks))
+    cfg = _config(regime, m, prof, len(blocks), agent_models)
     buf = BlockBuffer(blocks, m.S, m.A)
     t0 = time.perf_counter()
     kw = {}
@@ -191,6 +211,50 @@ def _deep_policies(regime, m, blocks, prof) -> tuple[list[np.ndarray], float]:
     return pols, time.perf_counter() - t0
 
 
+def _c_family(m: Any, base: Any, prof: dict[str, Any]) -> list[dict[str, Any]]:
+    """The concentrability sweep at ``K1`` costs: for each ``C`` of ``prof["C"]`` the
+    behaviour policy ``behaviour_with_concentrability(m, pi*, C)`` (``pi*`` the exact
+    lexicographic optimum of ``m``; the mixture has full support, so ``Support(pi_b)`` is
+    every action and the restricted optimum is ``pi*`` again), its optimum record (whose
+    ``C_opt`` is the exact concentrability of the comparator, the fit's x) and, per seed, an
+    iid dataset of ``prof["C_N"]`` rows drawn from ``d^{pi_b}`` of ``base``."""
+    if not prof.get("C"):
+        return []
+    pi_star = np.asarray(solve_lexicographic(m, on_infeasible="relax").solution.policy)
+    out = []
+    for c, C in enumerate(prof["C"]):
+        pb, _ = behaviour_with_concentrability(m, pi_star, float(C))
+        data = []
+        for s in range(int(prof["seeds"])):
+            rng = np.random.default_rng(np.random.SeedSequence([1516, c, s]))
+            data.append(sample_dataset(base, pb, int(prof["C_N"]), mode="iid", rng=rng))
+        out.append(dict(C_target=float(C), pi_b=pb, optimum=_optimum(m, pb), data=data))
+    return out
+
+
+def _t_family(raw: Any, K1: int, prof: dict[str, Any]) -> list[dict[str, Any]]:
+    """The horizon sweep at ``K1`` costs: for each ``T`` of ``prof["T"]`` the garnet with
+    ``gamma = 1 - 1/T`` (``horizon_family``: the same ``P, r, c, d0``), its own binding
+    thresholds, a behaviour policy holding the comparator's concentrability at
+    ``prof["T_C"]`` (``behaviour_with_concentrability``, full support), its optimum record and,
+    per seed, an iid dataset of ``prof["T_N"]`` rows from ``d^{pi_b}`` at that ``gamma``."""
+    if not prof.get("T"):
+        return []
+    out = []
+    for t, T in enumerate(prof["T"]):
+        full = _binding(horizon_family([1.0 - 1.0 / float(T)], raw)[0], prof["margin"])
+        m = full.reorder_costs(list(range(K1)))
+        pi_star = np.asarray(solve_lexicographic(m, on_infeasible="relax").solution.policy)
+        pb, _ = behaviour_with_concentrability(m, pi_star, float(prof["T_C"]))
+        data = []
+        for s in range(int(prof["seeds"])):
+            rng = np.random.default_rng(np.random.SeedSequence([1517, t, s]))
+            data.append(sample_dataset(full, pb, int(prof["T_N"]), mode="iid", rng=rng))
+        out.append(dict(T=float(T), model=m, full=full, pi_b=pb, optimum=_optimum(m, pb),
+                        data=data))  # fmt: skip
+    return out
+
+
 @functools.cache
 def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, Any]:
     """Run (once per process) every point of the module docstring under ``profile``:
@@ -198,7 +262,7 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
     ``regimes``: a subset of :data:`REGIMES` (``deep_budget`` runs one)."""
     prof = DEEP_PROFILES[profile]
     t_start = time.perf_counter()
-    models, base = _models(prof)
+    models, base, raw = _models(prof)
     S, A = base.S, base.A
     pib = np.full((S, A), 1.0 / A)
     N = [int(n) for n in prof["N"]]
@@ -207,41 +271,67 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
     for s in range(seeds):
         rng = np.random.default_rng(np.random.SeedSequence([1515, s]))
         full[s] = sample_dataset(base, pib, N[-1], mode="iid", rng=rng)
-    points = [(s, n) for n in N for s in range(seeds)]
+    K1 = min(models)
+    c_family = _c_family(models[K1], base, prof)
+    t_family = _t_family(raw, K1, prof)
     rows: list[dict[str, Any]] = []
     optimum, infinite, seconds = {}, {}, {}
+    knob_infinite: dict[str, dict[str, list]] = {"C": {}, "T": {}}
     for K, m in models.items():
         opt = optimum[K] = _optimum(m, pib)
+        # one agent per point: (sweep, seed, |D|, member); "C" and "T" points only at K1
+        D_point = dict(model=m, full=base, pi_b=pib, optimum=opt)
+        points = [("D", s, n, D_point) for n in N for s in range(seeds)]
+        datasets = [full[s].subsample(n) for _, s, n, _ in points]
+        if K == K1:
+            for sweep, fams, n_key in (("C", c_family, "C_N"), ("T", t_family, "T_N")):
+                for fam in fams:
+                    fam.setdefault("model", m)
+                    fam.setdefault("full", base)
+                    points += [(sweep, s, int(prof[n_key]), fam) for s in range(seeds)]
+                    datasets += fam["data"]
         blocks, emps = [], []
-        for s, n in points:
-            d = full[s].subsample(n)
+        for d in datasets:
             r = _rows(d)
             r["costs"] = r["costs"][:, :K]
             blocks.append(r)
             emps.append(d.empirical_model())
+        agent_models = [p[3]["model"] for p in points] if t_family and K == K1 else None
         for regime in regimes:
             steps = prof["steps"][regime]
             pi_inf = _tabular(regime, m, pib, steps)
-            inf_t = infinite[(regime, K)] = _terms(m, pi_inf, opt)
-            deep, sec = _deep_policies(regime, m, blocks, prof)
+            D_point["infinite"] = infinite[(regime, K)] = _terms(m, pi_inf, opt)
+            if K == K1:
+                for sweep, fams in (("C", c_family), ("T", t_family)):
+                    for fam in fams:
+                        pi_f = _tabular(regime, fam["model"], fam["pi_b"], steps)
+                        fam["infinite"] = _terms(fam["model"], pi_f, fam["optimum"])
+                    knob_infinite[sweep][regime] = [fam["infinite"] for fam in fams]
+            deep, sec = _deep_policies(regime, m, blocks, prof, agent_models)
             seconds[f"deep {regime} K={K}"] = sec
             t0 = time.perf_counter()
-            for g, ((s, n), emp) in enumerate(zip(points, emps, strict=True)):
-                M = emp.to_cmdp(gamma=m.gamma, kappa=base.kappa.copy())
+            for g, ((sweep, s, n, pt), emp) in enumerate(zip(points, emps, strict=True)):
+                mg, o, inf_g = pt["model"], pt["optimum"], pt["infinite"]
+                M = emp.to_cmdp(gamma=mg.gamma, kappa=pt["full"].kappa.copy())
                 M = M.reorder_costs(list(range(K)))
-                tab = _terms(m, _tabular(regime, M, emp.pi_b_hat, steps), opt)
-                dp = _terms(m, deep[g], opt)
-                row = dict(regime=regime, K=K, seed=s, N=n, unseen_pairs=int(emp.unseen.sum()))
-                for who, t in (("deep", dp), ("tab", tab), ("inf", inf_t)):
+                tab = _terms(mg, _tabular(regime, M, emp.pi_b_hat, steps), o)
+                dp = _terms(mg, deep[g], o)
+                row = dict(regime=regime, K=K, sweep=sweep, seed=s, N=n, C=o["C_opt"],
+                           T=1.0 / (1.0 - mg.gamma),
+                           unseen_pairs=int(emp.unseen.sum()))  # fmt: skip
+                for who, t in (("deep", dp), ("tab", tab), ("inf", inf_g)):
                     row.update({f"{who}_{k}": v for k, v in t.items()})
                 # the exact decomposition of each linear term (module docstring)
                 lin = lambda t: [t["subopt"], *t["excess"]]  # noqa: E731
-                row["bias"] = lin(inf_t)
-                row["estimation"] = [a - b for a, b in zip(lin(tab), lin(inf_t), strict=True)]
+                row["bias"] = lin(inf_g)
+                row["estimation"] = [a - b for a, b in zip(lin(tab), lin(inf_g), strict=True)]
                 row["approximation"] = [a - b for a, b in zip(lin(dp), lin(tab), strict=True)]
                 row["deep_vs_tab"] = max(
                     abs(dp["J_r"] - tab["J_r"]),
                     max(abs(a - b) for a, b in zip(dp["J_c"], tab["J_c"], strict=True)),
+                )
+                row["deep_vs_tab_over_scale"] = (
+                    row["deep_vs_tab"] * (1.0 - mg.gamma) / max(base.r_max, base.c_max)
                 )
                 rows.append(row)
             seconds[f"tabular {regime} K={K}"] = time.perf_counter() - t0
@@ -249,8 +339,8 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
     gate = {}
     for regime in regimes:
         for K in models:
-            d = [r["deep_vs_tab"] for r in rows
-                 if r["regime"] == regime and r["K"] == K and r["N"] == N[0]]  # fmt: skip
+            d = [r["deep_vs_tab"] for r in rows if r["regime"] == regime and r["K"] == K
+                 and r["sweep"] == "D" and r["N"] == N[0]]  # fmt: skip
             v = float(np.mean(d)) / scale
             gate[f"{regime} K={K}"] = dict(
                 mean_over_scale=v,
@@ -266,6 +356,24 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
         kappa=base.kappa.tolist(),
         optimum={str(k): v for k, v in optimum.items()},
         infinite={f"{r} K={k}": v for (r, k), v in infinite.items()},
+        C_sweep=dict(
+            K=K1,
+            N=int(prof["C_N"]) if c_family else None,
+            C_target=[f["C_target"] for f in c_family],
+            C=[f["optimum"]["C_opt"] for f in c_family],
+            optimum=[f["optimum"] for f in c_family],
+            infinite=knob_infinite["C"],
+        ),
+        T_sweep=dict(
+            K=K1,
+            N=int(prof["T_N"]) if t_family else None,
+            C_target=float(prof["T_C"]) if t_family else None,
+            T=[f["T"] for f in t_family],
+            C=[f["optimum"]["C_opt"] for f in t_family],
+            kappa=[f["model"].kappa.tolist() for f in t_family],
+            optimum=[f["optimum"] for f in t_family],
+            infinite=knob_infinite["T"],
+        ),
         regression=gate,
         value_scale=scale,
         S=S,
@@ -281,7 +389,7 @@ def _array(sw: dict[str, Any], regime: str, K: int, fn) -> np.ndarray:
     N = sw["N"]
     out = np.full((sw["seeds"], len(N)), np.nan)
     for r in sw["rows"]:
-        if r["regime"] == regime and r["K"] == K:
+        if r["regime"] == regime and r["K"] == K and r["sweep"] == "D":
             out[r["seed"], N.index(r["N"])] = fn(r)
     return out
 
@@ -314,6 +422,38 @@ def _fit_D(sw, regime, K, q, who="deep"):
         knob="|D|",
         bound=_bound(sw, K),
         extra=dict(regime=regime, quantity=f"{q} ({label})", K=K),
+    )
+
+
+def _fit_knob(sw, regime, q, knob, who="deep"):
+    """``q`` at the sweep's fixed ``|D|`` against ``C`` (the exact concentrability of the
+    comparator, ``_c_family``; claimed ``+1/2``) or ``T = 1/(1-gamma)`` (``_t_family``, C held;
+    claimed ``+2``): the bound grows like ``sqrt(C) T^2``."""
+    from .fitting import fit_exponent
+
+    info = sw[f"{knob}_sweep"]
+    x = np.asarray(info[knob], float)
+    Y = np.full((sw["seeds"], x.size), np.nan)
+    for r in sw["rows"]:
+        if r["regime"] == regime and r["sweep"] == knob:
+            Y[r["seed"], int(np.argmin(np.abs(x - r[knob])))] = _QUANTITY[q](r, who)
+    order = np.argsort(x)
+    C = x if knob == "C" else np.asarray(info["C"], float)
+    T = 1.0 / (1.0 - sw["gamma"]) if knob == "C" else x
+    bound = (np.sqrt(C) * T**2 * np.sqrt(sw["S"] * sw["A"] / info["N"]))[order]
+    label = {"deep": "deep LexiSafe", "tab": "tabular LexiSafe, same data"}[who]
+    held = "" if knob == "C" else f", C={info['C_target']:g}"
+    return fit_exponent(
+        x[order],
+        Y[:, order],
+        0.5 if knob == "C" else 2.0,
+        name=f"{regime} regime, K={info['K']}: {q} of {label} vs {knob} at |D|={info['N']}"
+        f"{held} (exact, true CMDP)",
+        knob=knob,
+        bound=bound,
+        extra=dict(
+            regime=regime, quantity=f"{q} ({label})", K=info["K"], fixed={"|D|": info["N"]}
+        ),  # fmt: skip
     )
 
 
@@ -377,7 +517,8 @@ def _decomposition(sw: dict[str, Any], K: int) -> list[dict[str, Any]]:
     out = []
     for regime in REGIMES:
         for n in sw["N"]:
-            rs = [r for r in sw["rows"] if r["regime"] == regime and r["K"] == K and r["N"] == n]
+            rs = [r for r in sw["rows"] if r["regime"] == regime and r["K"] == K
+                  and r["sweep"] == "D" and r["N"] == n]  # fmt: skip
             if not rs:
                 continue
             mean = lambda k, rs=rs: np.mean([r[k] for r in rs], axis=0).tolist()  # noqa: E731
@@ -390,6 +531,47 @@ def _decomposition(sw: dict[str, Any], K: int) -> list[dict[str, Any]]:
                             suboptimality_unrestricted=float(
                                 np.mean([r["deep_subopt_unrestricted"] for r in rs]))))  # fmt: skip
     return out
+
+
+def _decomposition_knob(sw: dict[str, Any], knob: str) -> list[dict[str, Any]]:
+    """As :func:`_decomposition` for the ``C`` or ``T`` sweep: per (regime, knob value), with
+    the seed mean of deep-vs-tabular on the same data over that point's value scale."""
+    info = sw[f"{knob}_sweep"]
+    out = []
+    for regime in REGIMES:
+        for v in sorted(info[knob]):
+            rs = [r for r in sw["rows"] if r["regime"] == regime and r["sweep"] == knob
+                  and abs(r[knob] - v) <= 1e-9 * max(1.0, abs(v))]  # fmt: skip
+            if not rs:
+                continue
+            mean = lambda k, rs=rs: np.mean([r[k] for r in rs], axis=0).tolist()  # noqa: E731
+            total = np.mean([[r["deep_subopt"], *r["deep_excess"]] for r in rs], axis=0)
+            out.append({"regime": regime, "K": info["K"], "N": info["N"], knob: v,
+                        "terms": "[J_r* - J_r, J_c_j - kappa_j ...]", "total": total.tolist(),
+                        "bias": mean("bias"), "estimation": mean("estimation"),
+                        "approximation": mean("approximation"),
+                        "violation": float(np.mean([r["deep_violation"] for r in rs])),
+                        "suboptimality": float(np.mean([r["deep_subopt"] for r in rs])),
+                        "deep_vs_tab_over_scale": float(np.mean(
+                            [r["deep_vs_tab_over_scale"] for r in rs])),
+                        "approximation_trusted": bool(np.mean(
+                            [r["deep_vs_tab_over_scale"] for r in rs])
+                            <= sw["regression"][f"{regime} K={info['K']}"]["tol"])})  # fmt: skip
+    return out
+
+
+def _knob_trust_text(sw: dict[str, Any], regime: str) -> str:
+    """The regression gate's reading at the C and T sweeps' points: where deep minus tabular
+    on the same data exceeds ``regression_tol`` of the value scale, that point's
+    approximation term is not trusted."""
+    tol = sw["regression"][f"{regime} K={sw['C_sweep']['K']}"]["tol"]
+    bad = [f"{knob}={row[knob]:.3g} ({row['deep_vs_tab_over_scale']:.3g})"
+           for knob in ("C", "T") for row in _decomposition_knob(sw, knob)
+           if row["regime"] == regime and row["deep_vs_tab_over_scale"] > tol]  # fmt: skip
+    if not bad:
+        return f"; C and T sweeps: deep-vs-tabular within {tol:g} of the value scale at every point"
+    return (f"; C and T sweeps: deep-vs-tabular above {tol:g} of the value scale (approximation "
+            f"term NOT trusted) at {', '.join(bad)}")  # fmt: skip
 
 
 def _terms_text(sw, regime, K, term) -> str:
@@ -450,6 +632,10 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         if cid in ("thm1.statement.deep", "thm2.statement.deep"):
             comps[regime].append(_fit_D(sw, regime, K1, q))
             extra.append(_fit_D(sw, regime, K1, q, who="tab"))
+            for knob in ("C", "T"):
+                if sw[f"{knob}_sweep"][knob]:
+                    comps[regime].append(_fit_knob(sw, regime, q, knob))
+                    extra.append(_fit_knob(sw, regime, q, knob, who="tab"))
         elif cid == "thm3.sample_complexity.deep":
             comps[regime] += [_eps_fit(sw, regime, K1), _fit_D(sw, regime, K1, "max")]
         else:
@@ -467,6 +653,8 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         t = term if term is not None else 0
         line += f". Terms of {'J_r* - J_r' if t == 0 else 'J_c - kappa'} (K={K1}): "
         line += _terms_text(sw, regime, K1, t)
+        if cid in ("thm1.statement.deep", "thm2.statement.deep"):
+            line += _knob_trust_text(sw, regime)
         parts.append(line)
     what = {
         "thm1.statement.deep": "violation max_j (J_cj - kappa_j)^+",
@@ -475,9 +663,10 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         "cor1.k_scaling.deep": "N(eps) of max(violation, suboptimality) against K",
     }[cid]
     figure = (
-        f"deep LexiSafe (lexi_deep.train, one-hot, {sw['seeds']} seeds x {len(sw['N'])} |D| "
-        f"batched as agents), {what} of the trained policy vs the exact optimum, evaluated "
-        f"exactly on the true CMDP. " + " || ".join(parts)
+        f"deep LexiSafe (lexi_deep.train, one-hot, {sw['seeds']} seeds x ({len(sw['N'])} |D| + "
+        f"{len(sw['C_sweep']['C'])} C + {len(sw['T_sweep']['T'])} T points) batched as agents), "
+        f"{what} of the trained policy vs the exact optimum, evaluated exactly on the true CMDP. "
+        + " || ".join(parts)
     )
     stem = f"{p}/{cid.replace('.', '_')}"
     all_f = comps["paper"] + comps["corrected"] + extra
@@ -496,6 +685,10 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         figure=figure,
         components=[dict(role=r, **f.as_dict()) for r, f in zip(roles, all_f, strict=True)],
         decomposition={str(K): _decomposition(sw, K) for K in sw["K"]},
+        decomposition_C=_decomposition_knob(sw, "C"),
+        decomposition_T=_decomposition_knob(sw, "T"),
+        C_sweep={k: v for k, v in sw["C_sweep"].items() if k != "infinite"},
+        T_sweep={k: v for k, v in sw["T_sweep"].items() if k != "infinite"},
         regression=sw["regression"],
         optimum=sw["optimum"],
         infinite_data=sw["infinite"],

@@ -17,7 +17,6 @@ from .fitting import RULE
 
 __all__ = ["PREDICTIONS", "prediction"]
 
-_D = {"|D|": -0.5}
 _THM = {"|D|": -0.5, "C": 0.5, "T = 1/(1-gamma)": 2.0}
 _LIMIT_INSTANCES = (
     "near-tie hard_two_arm family (gap c0 (1-p) sqrt(|D|_0/|D|)) for the headline; fixed "
@@ -46,6 +45,11 @@ def _deep_ranges(profile: str) -> dict[str, Any]:
     p = DEEP_PROFILES[profile]
     return {
         "|D|": [int(min(p["N"])), int(max(p["N"]))],
+        "C": [float(min(p["C"])), float(max(p["C"]))],
+        "C_at_|D|": int(p["C_N"]),
+        "T": [float(min(p["T"])), float(max(p["T"]))],
+        "T_at_|D|": int(p["T_N"]),
+        "T_holds_C": float(p["T_C"]),
         "K": [int(min(p["K"])), int(max(p["K"]))],
         "seeds": int(p["seeds"]),
         "steps": {k: int(v) for k, v in p["steps"].items()},
@@ -103,20 +107,24 @@ _ENTRIES: dict[str, dict[str, Any]] = {
     "thm1.statement.deep": dict(
         quantity="violation max_j (J_cj(pi_hat) - kappa_j)^+ of the deep LexiSafe policy "
         "(lexi_deep.train, one-hot states) evaluated exactly on the true CMDP; decomposed "
-        "per point into infinite-data bias + estimation + approximation",
+        "per point into infinite-data bias + estimation + approximation; against |D|, and at "
+        "fixed |D| against C and T",
         comparator="kappa (binding thresholds); the exact optimum unrestricted and "
         "Support(pi_b)-restricted in the evidence",
-        claimed=_D,
-        instances="garnet (deep.DEEP_PROFILES), paper and corrected regimes",
+        claimed=_THM,
+        instances="garnet (deep.DEEP_PROFILES): uniform pi_b (|D|), behaviour_with_concentrability "
+        "pi_b (C), horizon_family at C = T_C (T); paper and corrected regimes",
         ranges=_deep_ranges,
     ),
     "thm2.statement.deep": dict(
         quantity="suboptimality J_r(pi*) - J_r(pi_hat) of the deep LexiSafe policy, pi* the "
-        "exact lexicographic optimum (solve_lexicographic)",
-        comparator="Support(pi_b)-restricted optimum (headline; = unrestricted for the "
-        "uniform pi_b used) and the unrestricted one in the evidence",
-        claimed=_D,
-        instances="garnet (deep.DEEP_PROFILES), paper and corrected regimes",
+        "exact lexicographic optimum (solve_lexicographic); against |D|, and at fixed |D| "
+        "against C and T",
+        comparator="Support(pi_b)-restricted optimum (headline; = unrestricted: every pi_b of "
+        "the sweeps has full support) and the unrestricted one in the evidence",
+        claimed=_THM,
+        instances="garnet (deep.DEEP_PROFILES): uniform pi_b (|D|), behaviour_with_concentrability "
+        "pi_b (C), horizon_family at C = T_C (T); paper and corrected regimes",
         ranges=_deep_ranges,
     ),
     "thm3.sample_complexity.deep": dict(

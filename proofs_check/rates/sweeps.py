@@ -720,6 +720,15 @@ DEEP_PROFILES: dict[str, dict[str, Any]] = {
         N=(200, 1000, 5000, 20000),
         seeds=3,
         K=(1, 2),
+        # the concentrability sweep (deep._c_family): C of the comparator at |D| = C_N, K = 1,
+        # its agents in the K = 1 batched run
+        C=(2.0, 4.0, 8.0, 20.0),
+        C_N=5000,
+        # the horizon sweep (deep._t_family): gamma = 1 - 1/T, C held at T_C, |D| = T_N, K = 1,
+        # its agents in the same run (per-agent gamma and kappa)
+        T=(2.5, 5.0, 10.0),
+        T_N=5000,
+        T_C=4.0,
         margin=0.5,
         # corrected: the smallest count on the ladder 1200, 2400, 4800 whose regression gate
         # passes at every K (proofs_check.rates.deep_budget; results/rates/ci/deep_budget_*)
@@ -733,6 +742,11 @@ DEEP_PROFILES: dict[str, dict[str, Any]] = {
         N=(200, 600, 2000, 6000, 20000, 60000, 200000),
         seeds=6,
         K=(1, 2, 3, 4),
+        C=(1.5, 3.0, 6.0, 12.0, 25.0, 50.0),
+        C_N=20000,
+        T=(2.5, 5.0, 10.0, 20.0),
+        T_N=20000,
+        T_C=4.0,
         margin=0.5,
         steps={"paper": 4000, "corrected": 4000},
         net=dict(batch_size=256, hidden=64, critic_lr=1e-3, actor_lr=1e-3, tau=0.02),

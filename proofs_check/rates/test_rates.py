@@ -341,6 +341,18 @@ def test_deep_entry_records_its_verdict_terms_and_prediction(cid):
     assert p["claimed"] and p["ranges"]["|D|"][1] / p["ranges"]["|D|"][0] >= 100  # 2 decades
     assert "rule v2" in p["rule"]
     assert Path(r["written"]["evidence"]).exists()
+    if cid in ("thm1.statement.deep", "thm2.statement.deep"):
+        # the C (>= 1 decade) and T (>= 4x) sweeps of the same learners, decomposed per point
+        assert max(r["C_sweep"]["C"]) / min(r["C_sweep"]["C"]) >= 10
+        assert max(r["T_sweep"]["T"]) / min(r["T_sweep"]["T"]) >= 4
+        knobs = {c["knob"] for c in r["components"] if c["role"] == "paper_total"}
+        assert knobs == {"|D|", "C", "T"}, knobs
+        assert set(p["claimed"]) == {"|D|", "C", "T = 1/(1-gamma)"}
+        for key in ("decomposition_C", "decomposition_T"):
+            assert r[key]
+            for row in r[key]:
+                s = np.add(np.add(row["bias"], row["estimation"]), row["approximation"])
+                assert np.allclose(s, row["total"], atol=1e-9), (key, row)
 
 
 def test_block_buffer_gives_each_agent_its_own_dataset():

@@ -1,0 +1,111 @@
+"""The fresh-process ledger of ``test_determinism.py`` runs beside the rest of the suite.
+
+``python -m proofs_check verdicts --json`` in a fresh interpreter costs as much as the
+in-process ledger. It starts when collection ends, if the test marked ``fresh_ledger`` was
+selected (and not with ``--collect-only``), with its own results directory and its JSON in
+a temporary file, on a second core while this process runs the other tests; the marked test
+is moved to the end of the run and waits for it there. The process is stopped if the
+session ends first.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+from proofs_check.checks.common import REPO_ROOT
+
+FRESH_LEDGER = pytest.StashKey["FreshLedger"]()
+
+
+class FreshLedger:
+    """``python -m proofs_check verdicts --json`` in a fresh interpreter, started now.
+
+    Another ``PYTHONHASHSEED``, no conftest, one BLAS thread; stdout and stderr go to files
+    (a pipe left unread would stall the child), checks' files to a directory of its own."""
+
+    def __init__(self) -> None:
+        self._dir = tempfile.TemporaryDirectory(prefix="lexisafe-fresh-ledger-")
+        root = Path(self._dir.name)
+        self._out = open(root / "stdout.json", "w+")  # noqa: SIM115 - closed in result()/stop()
+        self._err = open(root / "stderr.txt", "w+")  # noqa: SIM115
+        env = dict(
+            os.environ,
+            PYTHONHASHSEED="12345",
+            OMP_NUM_THREADS="1",
+            LEXISAFE_RESULTS=str(root / "results"),
+        )
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "proofs_check", "verdicts", "--json", "--quiet"],
+            cwd=REPO_ROOT,
+            env=env,
+            stdout=self._out,
+            stderr=self._err,
+            text=True,
+        )
+
+    def result(self, timeout: float) -> tuple[int, str, str]:
+        """Wait for the child (at most ``timeout`` s): its return code, stdout, stderr tail."""
+        try:
+            rc = self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            raise
+        self._out.seek(0)
+        self._err.seek(0)
+        out, err = self._out.read(), self._err.read()[-2000:]
+        self.stop()
+        return rc, out, err
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+        for f in (self._out, self._err):
+            if not f.closed:
+                f.close()
+        self._dir.cleanup()
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "fresh_ledger: compares with the ledger of a fresh process started at collection",
+    )
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(config, items):
+    marked = [it for it in items if it.get_closest_marker("fresh_ledger")]
+    if marked:
+        items[:] = [it for it in items if it not in marked] + marked
+
+
+def pytest_collection_finish(session):
+    from proofs_check.settings import hypothesis_settings
+
+    config = session.config
+    if config.option.collectonly or not hypothesis_settings().derandomize:
+        return
+    if any(it.get_closest_marker("fresh_ledger") for it in session.items):
+        config.stash[FRESH_LEDGER] = FreshLedger()
+
+
+def pytest_unconfigure(config):
+    fresh = config.stash.get(FRESH_LEDGER, None)
+    if fresh is not None:
+        fresh.stop()
+
+
+@pytest.fixture
+def fresh_ledger(request) -> FreshLedger:
+    """The fresh-process ledger started at collection (started now if it was not)."""
+    config = request.config
+    if FRESH_LEDGER not in config.stash:
+        config.stash[FRESH_LEDGER] = FreshLedger()
+    return config.stash[FRESH_LEDGER]
