@@ -155,10 +155,13 @@ def tracked_twin(written: str | Path) -> Path | None:
     return TRACKED_RESULTS / rel
 
 
-def evidence_name(written: str | Path) -> str:
+def evidence_name(written: str | Path, tracked: str | Path | None = None) -> str:
     """How a verdict row names the file ``written`` (module docstring): its tracked twin
-    when there is one and it exists, else ``written`` itself."""
-    twin = tracked_twin(written)
+    when there is one and it exists, else ``written`` itself. ``tracked``: the twin's name
+    (relative to the repository) when the writer recorded it, as a rate result does in its
+    ``evidence``; a result cached in this process then names the same file whatever the
+    results directory is when the row is built."""
+    twin = REPO_ROOT / tracked if tracked is not None else tracked_twin(written)
     return rel_path(twin if twin is not None and twin.exists() else written)
 
 

@@ -62,6 +62,26 @@ def test_a_plain_rate_measurement_leaves_the_tracked_evidence_alone(run_dir):
     assert not differences(json.loads(TRACKED_EVIDENCE.read_text()), fresh)
 
 
+def test_a_rate_result_cached_in_another_results_dir_names_the_tracked_evidence(
+    run_dir, tmp_path, monkeypatch
+):
+    """A rate result cached in the process (``measures.measured``) keeps the paths of the
+    directory it was written in; its ledger row, built after the results directory changed,
+    still names the tracked evidence (the order of a test session cannot change a row)."""
+    from proofs_check.checks.rate_claims import rate_check
+
+    measures._measured.cache_clear()
+    first = rate_check("control.rate_true_exponent")()
+    monkeypatch.setenv(outputs.RESULTS_ENV, str(tmp_path / "elsewhere"))
+    second = rate_check("control.rate_true_exponent")()
+    tracked = outputs.rel_path(TRACKED_EVIDENCE)
+    assert first.evidence == second.evidence == tracked
+    # control: naming by the written path alone depends on the directory of the moment
+    written = second.details["written"]["evidence"]
+    assert run_dir.resolve() in Path(written).parents
+    assert outputs.evidence_name(written) != tracked
+
+
 def test_negative_control_write_results_does_write_the_tracked_place(run_dir, monkeypatch):
     """With ``LEXISAFE_WRITE_RESULTS=1`` the same call writes the tracked directory (here a
     stand-in for it), so the test above would notice a writer that ignores the switch."""

@@ -48,7 +48,8 @@ def rate_check(claim_id: str, regime: str = "headline") -> Callable[[], Measurem
             "regime": regime,
             "written": res["written"],
         }
-        return Measurement(verdict, figure, evidence_name(res["written"]["evidence"]), details)
+        name = evidence_name(res["written"]["evidence"], res.get("evidence"))
+        return Measurement(verdict, figure, name, details)
 
     return check
 
@@ -91,7 +92,7 @@ def measure_network_factor() -> Measurement:
     return Measurement(
         r["verdict"],
         f"{r['regime']}: {r['figure']}",
-        evidence_name(r["written"]["evidence"]),
+        evidence_name(r["written"]["evidence"], r.get("evidence")),
         {
             "plot": r["plot"],
             "csv": r["csv"],

@@ -458,28 +458,13 @@ def _fit_knob(sw, regime, q, knob, who="deep"):
 
 
 def _eps_fit(sw, regime, K, q="max"):
-    """N(eps) of ``q`` against 1/eps (the eps grid rule of ``measures``)."""
-    from .fitting import Fit, _eps_grid, fit_statistic, n_for_eps, sample_complexity_half_width
+    """N(eps) of ``q`` against 1/eps (``fitting.fit_n_eps``, the eps grid rule of ``measures``)."""
+    from .fitting import fit_n_eps
 
-    N = np.asarray(sw["N"], float)
     Y = _array(sw, regime, K, lambda r: _QUANTITY[q](r))
-    eps = _eps_grid(Y.mean(axis=0)[None])
     name = f"{regime} regime, K={K}: N(eps) of {q}(violation, suboptimality) vs 1/eps"
-    if eps is None:
-        nan2 = (float("nan"), float("nan"))
-        return Fit(name, "1/eps", 2.0, float("nan"), nan2, "inconclusive", "empty eps range",
-                   [], [], [], extra=dict(regime=regime, K=K))  # fmt: skip
-    x = 1.0 / eps
-
-    def stat(Yb):
-        m = Yb.mean(axis=0)
-        Ns = np.array([n_for_eps(N, m, e) for e in eps])
-        ok = np.isfinite(Ns) & (Ns > N[0])
-        return x[ok], Ns[ok]
-
-    return fit_statistic(x, Y, stat, 2.0, name=name, knob="1/eps",
-                         half_width=sample_complexity_half_width("1/eps"),
-                         extra=dict(regime=regime, K=K, eps=eps.tolist()))  # fmt: skip
+    return fit_n_eps(np.asarray(sw["N"], float), Y, lambda Yb: Yb.mean(axis=0), name=name,
+                     extra=dict(regime=regime, K=K))  # fmt: skip
 
 
 def _k_fit(sw, regime):

@@ -87,6 +87,7 @@ __all__ = [
     "Fit",
     "fit_exponent",
     "fit_statistic",
+    "fit_n_eps",
     "decide",
     "width_limit",
     "half_width_limit",
@@ -904,6 +905,36 @@ def _eps_grid(curves: np.ndarray) -> np.ndarray | None:
     hi = float(run_max[:, 0].min()) / 1.5
     lo = 1.5 * float(np.max([max(r[-1], 1e-12 * r[0]) for r in c]))
     return None if lo >= hi else np.geomspace(hi, lo, 6)
+
+
+def fit_n_eps(
+    N: np.ndarray,
+    Y: np.ndarray,
+    curve: Callable[[np.ndarray], np.ndarray],
+    *,
+    name: str,
+    extra: dict[str, Any],
+) -> Fit:
+    """theorem_3's exponent of ``N(eps)`` against ``1/eps`` (claimed 2): ``curve(Yb)`` maps
+    ``Y`` (seeds first) or a bootstrap resample of its seeds to the error curve on the
+    increasing grid ``N``; ``N(eps)`` (``n_for_eps``) on the eps grid of ``_eps_grid``
+    (points censored at ``N[0]`` or never reached dropped); ``inconclusive`` with "empty eps
+    range" where that grid is empty. ``extra`` gets the grid as ``eps``."""
+    eps = _eps_grid(curve(Y)[None])
+    if eps is None:
+        return Fit(name, "1/eps", 2.0, float("nan"), (float("nan"),) * 2, "inconclusive",
+                   "empty eps range", [], [], [], extra=extra)  # fmt: skip
+    x = 1.0 / eps
+
+    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = curve(Yb)
+        Ns = np.array([n_for_eps(N, m, e) for e in eps])
+        ok = np.isfinite(Ns) & (Ns > N[0])
+        return x[ok], Ns[ok]
+
+    return fit_statistic(x, Y, stat, 2.0, name=name, knob="1/eps",
+                         half_width=sample_complexity_half_width("1/eps"),
+                         extra={**extra, "eps": eps.tolist()})  # fmt: skip
 
 
 def _out(rel: str):

@@ -86,6 +86,7 @@ from .fitting import (
     _name,
     _out,
     fit_exponent,
+    fit_n_eps,
     fit_statistic,
     n_for_eps,
     plot_fits,
@@ -205,41 +206,9 @@ def _fit_knob(sw, q, regime, claimed, hp, C_key="C") -> Fit:
 def _fit_eps(sw, q: Callable[[Sweep], np.ndarray], qname, regime, i=None, prof=None) -> Fit:
     i = _ref_index(sw, prof) if i is None else i
     Y = q(sw)[:, i, :]  # (seeds, N)
-    eps = _eps_grid(Y.mean(axis=0)[None])
     name = f"{sw.name} N(eps) of {qname} vs 1/eps ({sw.settings[i].knob}={sw.settings[i].value:g})"
-    if eps is None:
-        return Fit(
-            name,
-            "1/eps",
-            2.0,
-            float("nan"),
-            (float("nan"),) * 2,
-            "inconclusive",
-            "empty eps range",
-            [],
-            [],
-            [],
-            extra=dict(regime=regime, quantity=qname),
-        )
-    x = 1.0 / eps
-
-    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        m = Yb.mean(axis=0)
-        Ns = np.array([n_for_eps(sw.N, m, e) for e in eps])
-        ok = np.isfinite(Ns) & (Ns > sw.N[0])
-        return x[ok], Ns[ok]
-
-    f = fit_statistic(
-        x,
-        Y,
-        stat,
-        CLAIMED["eps"],
-        half_width=sample_complexity_half_width("1/eps"),
-        name=name,
-        knob="1/eps",
-        extra=dict(regime=regime, quantity=qname, sweep=sw.name, eps=eps.tolist()),
-    )
-    return f
+    return fit_n_eps(sw.N, Y, lambda Yb: Yb.mean(axis=0), name=name,
+                     extra=dict(regime=regime, quantity=qname, sweep=sw.name))  # fmt: skip
 
 
 def _fit_knob_sc(sw, q, qname, regime, claimed, knob_x) -> Fit:
@@ -560,25 +529,10 @@ def _fit_eps_near_tie(nt: NearTie, q: str) -> Fit:
     """theorem_3's ``1/eps`` exponent on a near-tie ``|D|`` family: ``N(eps)`` of the worst
     over its gap grid of the seed-mean error curve (the uniform-over-instances sample size),
     on the eps grid of ``_eps_grid``; seeds resampled by the bootstrap."""
-    N = nt.x
-    eps = _eps_grid(_nt_curve(nt.Y)[None])
     name = f"{nt.name} N(eps) of {q} worst over c0 vs 1/eps (T={nt.fixed['T']:g})"
     extra = dict(regime=LIMIT + " (near-tie family, a fixed grid of gaps, the worst at each "
                  "|D|)", quantity=q, sweep=nt.name, fixed=nt.fixed)  # fmt: skip
-    if eps is None:
-        return Fit(name, "1/eps", CLAIMED["eps"], float("nan"), (float("nan"),) * 2,
-                   "inconclusive", "empty eps range", [], [], [], extra=extra)  # fmt: skip
-    x = 1.0 / eps
-
-    def stat(Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        m = _nt_curve(Yb)
-        Ns = np.array([n_for_eps(N, m, e) for e in eps])
-        ok = np.isfinite(Ns) & (Ns > N[0])
-        return x[ok], Ns[ok]
-
-    extra["eps"] = eps.tolist()
-    return fit_statistic(x, nt.Y, stat, CLAIMED["eps"], name=name, knob="1/eps", extra=extra,
-                         half_width=sample_complexity_half_width("1/eps"))  # fmt: skip
+    return fit_n_eps(nt.x, nt.Y, _nt_curve, name=name, extra=extra)
 
 
 def _pair_eps(curves: np.ndarray) -> list[float | None]:

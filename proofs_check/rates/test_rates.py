@@ -343,8 +343,11 @@ def test_deep_entry_records_its_verdict_terms_and_prediction(cid):
     assert Path(r["written"]["evidence"]).exists()
     if cid in ("thm1.statement.deep", "thm2.statement.deep"):
         # the C (>= 1 decade) and T (>= 4x) sweeps of the same learners, decomposed per point
-        assert max(r["C_sweep"]["C"]) / min(r["C_sweep"]["C"]) >= 10
+        cs = r["C_sweep"]
+        assert max(cs["C_target"]) / min(cs["C_target"]) >= 10
+        assert np.allclose(cs["C"], cs["C_target"], rtol=1e-6)  # the exact C is the target's
         assert max(r["T_sweep"]["T"]) / min(r["T_sweep"]["T"]) >= 4
+        assert np.allclose(r["T_sweep"]["C"], r["T_sweep"]["C_target"], rtol=1e-6)
         knobs = {c["knob"] for c in r["components"] if c["role"] == "paper_total"}
         assert knobs == {"|D|", "C", "T"}, knobs
         assert set(p["claimed"]) == {"|D|", "C", "T = 1/(1-gamma)"}
