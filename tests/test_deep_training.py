@@ -226,6 +226,21 @@ def test_per_agent_discounts_and_thresholds_match_separate_runs():
     assert not torch.allclose(_agent_params(t, 0), _agent_params(other, 0))
 
 
+def test_per_agent_thresholds_are_each_checked_on_the_data():
+    """``check_kappa`` checks each agent's (gamma, kappa): one agent's infeasible threshold
+    warns, and (control) thresholds every agent can meet do not."""
+    import warnings
+
+    from lexi_tabular.errors import InfeasibleThresholdWarning
+
+    cfg = dataclasses.replace(BASE, n_agents=2, agent_kappa=(9.0, 9.0, -9.0, 9.0))
+    with pytest.warns(InfeasibleThresholdWarning, match="kappa = -9"):
+        _run(cfg, 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", InfeasibleThresholdWarning)
+        _run(dataclasses.replace(cfg, agent_kappa=(9.0,) * 4), 0)
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [
