@@ -131,7 +131,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 
 def progress_fields(info: dict[str, float], kappa: Any) -> dict[str, str]:
     """The labelled numbers of a progress line: each cost's multiplier ``lambda_j``, its
-    smoothed estimate ``C_j`` against ``kappa_j``, the phase, and the first loss."""
+    smoothed estimate ``C_j`` against ``kappa_j`` (means over the agents, as ``info``'s), the
+    phase, and the first loss."""
     out: dict[str, str] = {}
     for j, k in enumerate(kappa):
         if f"lambda{j}" in info:
@@ -401,7 +402,7 @@ def train(
                 if metrics_file is not None:
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
-                fields = progress_fields(info, config.kappa)
+                fields = progress_fields(info, np.mean(config.kappas, axis=0))
                 if tty:
                     bar.set_postfix(fields, refresh=False)
                 elif progress:
