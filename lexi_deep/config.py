@@ -129,7 +129,8 @@ class LexiSafeConfig:
     agent_kappa: tuple[float, ...] | None = None
     """Per-agent thresholds in place of ``kappa``, agent-major: agent g's kappa_j at ``g * K +
     j`` (length ``n_agents * K``, K = ``len(kappa)``; LexiSafe only). None = ``kappa`` for every
-    agent."""
+    agent. Agents stay independent except in the sequential schedule's phase test, which ends
+    a cost phase early only when every agent meets its own threshold."""
     seed: int = 0
     """Seed of parameter initialisation and minibatch sampling."""
     device: str = "cpu"

@@ -40,10 +40,11 @@ def td_loss(
     signal: torch.Tensor,
     v_next: torch.Tensor,
     not_done: torch.Tensor,
-    gamma: float,
+    gamma: float | torch.Tensor,
 ) -> torch.Tensor:
     """``(nu + gamma (1 - done) V(s') - Q(s, a))^2`` element-wise (eq_3 for the reward,
-    eq_5 for a cost); the target is not differentiated."""
+    eq_5 for a cost; ``gamma`` a number or a tensor broadcast against ``q``, one per agent);
+    the target is not differentiated."""
     target = (signal + gamma * not_done * v_next).detach()
     return (target - q) ** 2
 

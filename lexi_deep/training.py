@@ -402,7 +402,8 @@ def train(
                 if metrics_file is not None:
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
-                fields = progress_fields(info, np.mean(config.kappas, axis=0))
+                with np.errstate(invalid="ignore"):  # +inf and -inf thresholds: nan
+                    fields = progress_fields(info, np.mean(config.kappas, axis=0))
                 if tty:
                     bar.set_postfix(fields, refresh=False)
                 elif progress:

@@ -2,15 +2,20 @@
 
 ``python -m proofs_check verdicts --json`` in a fresh interpreter costs as much as the
 in-process ledger. It starts when collection ends, if the test marked ``fresh_ledger`` was
-selected (and not with ``--collect-only``), with its own results directory and its JSON in
+selected (and not with ``--collect-only`` or under the randomized profile), with its JSON in
 a temporary file, on a second core while this process runs the other tests; the marked test
-is moved to the end of the run and waits for it there. The process is stopped if the
-session ends first.
+is moved to the end of the run and waits for it there. The child writes where this process
+writes (the same results directory, so a file without a tracked twin has the same name in
+both rows; writes are atomic) and never the tracked files (the write switches are dropped
+from its environment). It is stopped with the session, at interpreter exit, when the fixture
+has read it, and (on Linux) when this process dies.
 """
 
 from __future__ import annotations
 
+import atexit
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -19,27 +24,34 @@ from pathlib import Path
 import pytest
 
 from proofs_check.checks.common import REPO_ROOT
+from proofs_check.outputs import WRITE_COUNTEREXAMPLES_ENV, WRITE_RESULTS_ENV
 
 FRESH_LEDGER = pytest.StashKey["FreshLedger"]()
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: on Linux, a SIGTERM when this pytest process dies (killed
+    by a job's timeout, say, when neither ``pytest_unconfigure`` nor ``atexit`` runs)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class FreshLedger:
     """``python -m proofs_check verdicts --json`` in a fresh interpreter, started now.
 
     Another ``PYTHONHASHSEED``, no conftest, one BLAS thread; stdout and stderr go to files
-    (a pipe left unread would stall the child), checks' files to a directory of its own."""
+    (a pipe left unread would stall the child)."""
 
     def __init__(self) -> None:
         self._dir = tempfile.TemporaryDirectory(prefix="lexisafe-fresh-ledger-")
         root = Path(self._dir.name)
-        self._out = open(root / "stdout.json", "w+")  # noqa: SIM115 - closed in result()/stop()
+        self._out = open(root / "stdout.json", "w+")  # noqa: SIM115 - closed in stop()
         self._err = open(root / "stderr.txt", "w+")  # noqa: SIM115
-        env = dict(
-            os.environ,
-            PYTHONHASHSEED="12345",
-            OMP_NUM_THREADS="1",
-            LEXISAFE_RESULTS=str(root / "results"),
-        )
+        env = dict(os.environ, PYTHONHASHSEED="12345", OMP_NUM_THREADS="1")
+        for key in (WRITE_RESULTS_ENV, WRITE_COUNTEREXAMPLES_ENV):
+            env.pop(key, None)
         self.process = subprocess.Popen(
             [sys.executable, "-m", "proofs_check", "verdicts", "--json", "--quiet"],
             cwd=REPO_ROOT,
@@ -47,7 +59,9 @@ class FreshLedger:
             stdout=self._out,
             stderr=self._err,
             text=True,
+            preexec_fn=_die_with_parent,
         )
+        atexit.register(self.stop)
 
     def result(self, timeout: float) -> tuple[int, str, str]:
         """Wait for the child (at most ``timeout`` s): its return code, stdout, stderr tail."""
@@ -104,8 +118,10 @@ def pytest_unconfigure(config):
 
 @pytest.fixture
 def fresh_ledger(request) -> FreshLedger:
-    """The fresh-process ledger started at collection (started now if it was not)."""
+    """The fresh-process ledger started at collection (started now if it was not, or if an
+    earlier run of the test has read it)."""
     config = request.config
-    if FRESH_LEDGER not in config.stash:
-        config.stash[FRESH_LEDGER] = FreshLedger()
-    return config.stash[FRESH_LEDGER]
+    fresh = config.stash.get(FRESH_LEDGER, None)
+    if fresh is None or fresh._out.closed:
+        fresh = config.stash[FRESH_LEDGER] = FreshLedger()
+    return fresh

@@ -210,19 +210,29 @@ def _agent_params(trainer, g):
     return torch.cat([p.detach()[g].reshape(-1) for m in mods for p in m.parameters()])
 
 
-def test_per_agent_discounts_and_thresholds_match_separate_runs():
+_CORRECTED_SMALL = LexiSafeConfig.corrected(
+    batch_size=32, hidden=8, n_layers=1, gamma=0.9, kappa=(0.5, 0.5), actor_lr=1e-2,
+    critic_lr=1e-2, phase_steps=2, beta_anneal_steps=2, lambda_lr=0.1,
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("base", ["paper", "corrected"])
+def test_per_agent_discounts_and_thresholds_match_separate_runs(base):
     """Agents with their own ``gamma`` and ``kappa`` in one batched run (``agent_gamma``,
     ``agent_kappa``) are, agent by agent, the runs with that ``gamma`` / ``kappa`` for every
-    agent (interleaved schedule: agents share no statistic)."""
-    cfg = dataclasses.replace(BASE, n_agents=2, lambda_init=0.0)
+    agent: the paper's interleaved schedule, and the corrected recipe (closed-loop FQE
+    estimate, held thresholds, sequential phases of fixed length: agents share no
+    statistic)."""
+    cfg0 = dataclasses.replace(BASE, lambda_init=0.0) if base == "paper" else _CORRECTED_SMALL
+    cfg = dataclasses.replace(cfg0, n_agents=2)
     mixed = dataclasses.replace(cfg, agent_gamma=(0.5, 0.9), agent_kappa=(0.1, 3.0, 2.0, 0.2))
-    t = _run(mixed, 4).trainer
+    t = _run(mixed, 6).trainer
     for g, (gamma, kappa) in enumerate([(0.5, (0.1, 3.0)), (0.9, (2.0, 0.2))]):
-        alone = _run(dataclasses.replace(cfg, gamma=gamma, kappa=kappa), 4).trainer
+        alone = _run(dataclasses.replace(cfg, gamma=gamma, kappa=kappa), 6).trainer
         torch.testing.assert_close(_agent_params(t, g), _agent_params(alone, g))
         torch.testing.assert_close(t.lam[g], alone.lam[g])
     # control: the same agent with the other agent's discount is another run
-    other = _run(dataclasses.replace(cfg, gamma=0.9, kappa=(0.1, 3.0)), 4).trainer
+    other = _run(dataclasses.replace(cfg, gamma=0.9, kappa=(0.1, 3.0)), 6).trainer
     assert not torch.allclose(_agent_params(t, 0), _agent_params(other, 0))
 
 

@@ -24,9 +24,9 @@ The procedure, fixed before it was run:
   beta = 1, the open-loop ``E_batch[V^c_IQL]`` cost estimate, the interleaved schedule,
   lambda_lr = 1e-4 -- with the network and optimiser sizes of ``net``; ``"corrected"``:
   ``LexiSafeConfig.corrected()`` with the closed-loop estimate from ``d0``):
-  - *deep*: every (seed, ``|D|``) is one agent of one batched ``lexi_deep.train`` run (agent
-    ``g`` samples its minibatches from its own dataset only: :class:`BlockBuffer`), ``steps``
-    updates; its final categorical policy is read as a table;
+  - *deep*: every (seed, sweep point) of a K is one agent of one batched ``lexi_deep.train``
+    run (agent ``g`` samples its minibatches from its own dataset only: :class:`BlockBuffer`),
+    ``steps`` updates; its final categorical policy is read as a table;
   - *tabular, same data*: the exact algorithm on the dataset's empirical model with the
     empirical behaviour policy (paper: ``lexisafe_tabular`` closed form, the same number of
     iterations and ``lambda_lr`` as the deep run; corrected: ``lexisafe_corrected_tabular``,
@@ -258,8 +258,10 @@ def _t_family(raw: Any, K1: int, prof: dict[str, Any]) -> list[dict[str, Any]]:
 @functools.cache
 def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, Any]:
     """Run (once per process) every point of the module docstring under ``profile``:
-    ``rows`` (one per regime, K, seed, |D|), ``optimum`` and ``infinite`` (per K), timings.
-    ``regimes``: a subset of :data:`REGIMES` (``deep_budget`` runs one)."""
+    ``rows`` (one per regime, K, sweep point and seed; ``sweep`` is ``"D"``, ``"C"`` or
+    ``"T"``), ``optimum`` and ``infinite`` (per K, the |D| sweep's), ``C_sweep`` and
+    ``T_sweep`` (their knob values, optima and infinite-data terms), the regression gate,
+    timings. ``regimes``: a subset of :data:`REGIMES` (``deep_budget`` runs one)."""
     prof = DEEP_PROFILES[profile]
     t_start = time.perf_counter()
     models, base, raw = _models(prof)
@@ -553,6 +555,8 @@ def _knob_trust_text(sw: dict[str, Any], regime: str) -> str:
     bad = [f"{knob}={row[knob]:.3g} ({row['deep_vs_tab_over_scale']:.3g})"
            for knob in ("C", "T") for row in _decomposition_knob(sw, knob)
            if row["regime"] == regime and row["deep_vs_tab_over_scale"] > tol]  # fmt: skip
+    if not (sw["C_sweep"]["C"] or sw["T_sweep"]["T"]):
+        return ""
     if not bad:
         return f"; C and T sweeps: deep-vs-tabular within {tol:g} of the value scale at every point"
     return (f"; C and T sweeps: deep-vs-tabular above {tol:g} of the value scale (approximation "
@@ -604,7 +608,7 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
     p = profile_name(profile)
     t0 = time.perf_counter()
     sw = deep_sweep(p)
-    K1 = sw["K"][0]
+    K1 = min(sw["K"])
     comps: dict[str, list] = {r: [] for r in REGIMES}
     extra = []
     if cid == "thm1.statement.deep":

@@ -914,15 +914,16 @@ def fit_n_eps(
     *,
     name: str,
     extra: dict[str, Any],
+    claimed: float = 2.0,
 ) -> Fit:
-    """theorem_3's exponent of ``N(eps)`` against ``1/eps`` (claimed 2): ``curve(Yb)`` maps
-    ``Y`` (seeds first) or a bootstrap resample of its seeds to the error curve on the
-    increasing grid ``N``; ``N(eps)`` (``n_for_eps``) on the eps grid of ``_eps_grid``
+    """theorem_3's exponent of ``N(eps)`` against ``1/eps`` (``claimed``, the paper's 2):
+    ``curve(Yb)`` maps ``Y`` (seeds first) or a bootstrap resample of its seeds to the error
+    curve on the increasing grid ``N``; ``N(eps)`` (``n_for_eps``) on the eps grid of ``_eps_grid``
     (points censored at ``N[0]`` or never reached dropped); ``inconclusive`` with "empty eps
     range" where that grid is empty. ``extra`` gets the grid as ``eps``."""
     eps = _eps_grid(curve(Y)[None])
     if eps is None:
-        return Fit(name, "1/eps", 2.0, float("nan"), (float("nan"),) * 2, "inconclusive",
+        return Fit(name, "1/eps", claimed, float("nan"), (float("nan"),) * 2, "inconclusive",
                    "empty eps range", [], [], [], extra=extra)  # fmt: skip
     x = 1.0 / eps
 
@@ -932,7 +933,7 @@ def fit_n_eps(
         ok = np.isfinite(Ns) & (Ns > N[0])
         return x[ok], Ns[ok]
 
-    return fit_statistic(x, Y, stat, 2.0, name=name, knob="1/eps",
+    return fit_statistic(x, Y, stat, claimed, name=name, knob="1/eps",
                          half_width=sample_complexity_half_width("1/eps"),
                          extra={**extra, "eps": eps.tolist()})  # fmt: skip
 

@@ -207,7 +207,7 @@ def _fit_eps(sw, q: Callable[[Sweep], np.ndarray], qname, regime, i=None, prof=N
     i = _ref_index(sw, prof) if i is None else i
     Y = q(sw)[:, i, :]  # (seeds, N)
     name = f"{sw.name} N(eps) of {qname} vs 1/eps ({sw.settings[i].knob}={sw.settings[i].value:g})"
-    return fit_n_eps(sw.N, Y, lambda Yb: Yb.mean(axis=0), name=name,
+    return fit_n_eps(sw.N, Y, lambda Yb: Yb.mean(axis=0), name=name, claimed=CLAIMED["eps"],
                      extra=dict(regime=regime, quantity=qname, sweep=sw.name))  # fmt: skip
 
 
@@ -532,7 +532,7 @@ def _fit_eps_near_tie(nt: NearTie, q: str) -> Fit:
     name = f"{nt.name} N(eps) of {q} worst over c0 vs 1/eps (T={nt.fixed['T']:g})"
     extra = dict(regime=LIMIT + " (near-tie family, a fixed grid of gaps, the worst at each "
                  "|D|)", quantity=q, sweep=nt.name, fixed=nt.fixed)  # fmt: skip
-    return fit_n_eps(nt.x, nt.Y, _nt_curve, name=name, extra=extra)
+    return fit_n_eps(nt.x, nt.Y, _nt_curve, name=name, extra=extra, claimed=CLAIMED["eps"])
 
 
 def _pair_eps(curves: np.ndarray) -> list[float | None]:
