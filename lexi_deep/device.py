@@ -12,9 +12,13 @@ one bit for bit on the device it ran on; across devices the floating-point kerne
 
 from __future__ import annotations
 
+import platform
+from pathlib import Path
+
+import numpy as np
 import torch
 
-__all__ = ["DeviceUnavailableError", "DEVICE_TYPES", "resolve_device"]
+__all__ = ["DeviceUnavailableError", "DEVICE_TYPES", "resolve_device", "platform_fingerprint"]
 
 #: Device types ``LexiSafeConfig.device`` accepts.
 DEVICE_TYPES = ("cpu", "cuda", "mps")
@@ -58,3 +62,28 @@ def resolve_device(name: str) -> torch.device:
     ):
         raise DeviceUnavailableError(f"device = {name!r}: MPS is not available on this machine")
     return dev
+
+
+def platform_fingerprint() -> dict[str, str]:
+    """What a torch-trained result depends on beyond its seed: the torch and numpy versions,
+    the CPU kernel set torch dispatches to, the machine and the CPU model. Trained networks
+    are reproducible bit for bit on one platform, not across platforms (different kernels
+    round differently and training amplifies it), so evidence that comes from training
+    records this and is compared bit for bit only where it matches
+    (``proofs_check/test_results.py``)."""
+
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        model = platform.processor()
+    return dict(
+        torch=str(torch.__version__),
+        numpy=str(np.__version__),
+        cpu_capability=str(torch.backends.cpu.get_cpu_capability()),
+        machine=platform.machine(),
+        cpu_model=model,
+    )

@@ -44,7 +44,6 @@ __all__ = [
     "TRACKED_COUNTEREXAMPLES",
     "REPO_ROOT",
     "write_tracked",
-    "platform_fingerprint",
     "write_counterexamples",
     "default_results_dir",
     "results_dir",
@@ -185,31 +184,3 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
     return atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def platform_fingerprint() -> dict[str, str]:
-    """What a torch-trained result depends on beyond its seed: the torch and numpy versions,
-    the CPU kernel set torch dispatches to, the machine and the CPU model. Trained networks
-    are reproducible bit for bit on one platform, not across platforms (different kernels
-    round differently and training amplifies it), so evidence that comes from training
-    records this and is compared bit for bit only where it matches (``test_results.py``)."""
-    import platform
-
-    import numpy as np
-    import torch
-
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        model = platform.processor()
-    return dict(
-        torch=str(torch.__version__),
-        numpy=str(np.__version__),
-        cpu_capability=str(torch.backends.cpu.get_cpu_capability()),
-        machine=platform.machine(),
-        cpu_model=model,
-    )

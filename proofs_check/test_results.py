@@ -2,7 +2,7 @@
 what the code measures now: each verdict row names the tracked file while a plain run
 writes its own copy elsewhere (``proofs_check.outputs``), so the two must agree. Stale
 evidence fails here; ``lexisafe verdicts --write-results`` refreshes it. Evidence from
-trained networks records its platform (``outputs.platform_fingerprint``) and is compared
+trained networks records its platform (``lexi_deep.device.platform_fingerprint``) and is compared
 bit for bit on that platform, by its verdicts on any other."""
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from typing import Any
 
 import pytest
 
-from proofs_check.outputs import TRACKED_RESULTS, platform_fingerprint
+from lexi_deep.device import platform_fingerprint
+from proofs_check.outputs import TRACKED_RESULTS
 from proofs_check.rates import MEASURES
 from proofs_check.rates.network import measured_network_factor
 from proofs_check.settings import profile_name

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lexi_deep import DeviceUnavailableError, LexiSafeConfig, build_trainer, resolve_device, train
+from lexi_deep.device import platform_fingerprint
 from lexi_tabular import sample_dataset, uniform_policy
 from lexi_tabular.generators import garnet
 
@@ -34,14 +35,8 @@ PINNED_BY_PLATFORM = {("AVX2", "AMD EPYC"): _EPYC_AVX2}
 
 
 def _platform() -> tuple[str, str]:
-    model = ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            names = (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-            model = next(names, "")
-    except OSError:
-        pass
-    return str(torch.backends.cpu.get_cpu_capability()), model
+    fp = platform_fingerprint()
+    return fp["cpu_capability"], fp["cpu_model"]
 
 
 def _pinned() -> dict[tuple[str, str], str]:

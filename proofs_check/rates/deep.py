@@ -76,7 +76,6 @@ from lexi_tabular import (
 )
 from lexi_tabular.solvers import Support, solve_lexicographic
 
-from ..outputs import platform_fingerprint
 from ..runs import lexisafe_run
 from .sweeps import DEEP_PROFILES
 
@@ -211,47 +210,49 @@ def _deep_policies(regime, m, blocks, prof, agent_models=None) -> tuple[list[np.
     return pols, time.perf_counter() - t0
 
 
+def _member(m: Any, full: Any, pi_star: np.ndarray, C: float, n: int, key: tuple, seeds: int):
+    """One point of the C or T sweep on ``m`` (``K1`` costs of ``full``): the behaviour
+    ``behaviour_with_concentrability(m, pi_star, C)`` (a full-support mixture of the exact
+    optimum ``pi_star`` and its anti-policy, so ``Support(pi_b)`` is every action and the
+    restricted optimum is ``pi_star`` again), its optimum record (``C_opt``: the exact
+    concentrability of the comparator) and, per seed ``s``, an iid dataset of ``n`` rows drawn
+    from ``d^{pi_b}`` of ``full`` with the seed sequence ``(*key, s)``."""
+    pb, _ = behaviour_with_concentrability(m, pi_star, float(C))
+    data = [sample_dataset(full, pb, n, mode="iid",
+                           rng=np.random.default_rng(np.random.SeedSequence([*key, s])))
+            for s in range(seeds)]  # fmt: skip
+    return dict(model=m, full=full, pi_b=pb, optimum=_optimum(m, pb), data=data)
+
+
+def _lex_optimum(m: Any) -> np.ndarray:
+    return np.asarray(solve_lexicographic(m, on_infeasible="relax").solution.policy)
+
+
 def _c_family(m: Any, base: Any, prof: dict[str, Any]) -> list[dict[str, Any]]:
-    """The concentrability sweep at ``K1`` costs: for each ``C`` of ``prof["C"]`` the
-    behaviour policy ``behaviour_with_concentrability(m, pi*, C)`` (``pi*`` the exact
-    lexicographic optimum of ``m``; the mixture has full support, so ``Support(pi_b)`` is
-    every action and the restricted optimum is ``pi*`` again), its optimum record (whose
-    ``C_opt`` is the exact concentrability of the comparator, the fit's x) and, per seed, an
-    iid dataset of ``prof["C_N"]`` rows drawn from ``d^{pi_b}`` of ``base``."""
+    """The concentrability sweep at ``K1`` costs (``m``, of ``base``): a :func:`_member` for
+    each ``C`` of ``prof["C"]``, ``C_N`` rows per dataset."""
     if not prof.get("C"):
         return []
-    pi_star = np.asarray(solve_lexicographic(m, on_infeasible="relax").solution.policy)
-    out = []
-    for c, C in enumerate(prof["C"]):
-        pb, _ = behaviour_with_concentrability(m, pi_star, float(C))
-        data = []
-        for s in range(int(prof["seeds"])):
-            rng = np.random.default_rng(np.random.SeedSequence([1516, c, s]))
-            data.append(sample_dataset(base, pb, int(prof["C_N"]), mode="iid", rng=rng))
-        out.append(dict(C_target=float(C), pi_b=pb, optimum=_optimum(m, pb), data=data))
-    return out
+    pi_star = _lex_optimum(m)
+    n, seeds = int(prof["C_N"]), int(prof["seeds"])
+    return [dict(C_target=float(C), **_member(m, base, pi_star, C, n, (1516, c), seeds))
+            for c, C in enumerate(prof["C"])]  # fmt: skip
 
 
 def _t_family(raw: Any, K1: int, prof: dict[str, Any]) -> list[dict[str, Any]]:
     """The horizon sweep at ``K1`` costs: for each ``T`` of ``prof["T"]`` the garnet with
-    ``gamma = 1 - 1/T`` (``horizon_family``: the same ``P, r, c, d0``), its own binding
-    thresholds, a behaviour policy holding the comparator's concentrability at
-    ``prof["T_C"]`` (``behaviour_with_concentrability``, full support), its optimum record and,
-    per seed, an iid dataset of ``prof["T_N"]`` rows from ``d^{pi_b}`` at that ``gamma``."""
+    ``gamma = 1 - 1/T`` (``horizon_family``: the same ``P, r, c, d0``) with its own binding
+    thresholds, and its :func:`_member` holding the comparator's concentrability at
+    ``prof["T_C"]``, ``T_N`` rows per dataset."""
     if not prof.get("T"):
         return []
     out = []
+    n, seeds = int(prof["T_N"]), int(prof["seeds"])
     for t, T in enumerate(prof["T"]):
         full = _binding(horizon_family([1.0 - 1.0 / float(T)], raw)[0], prof["margin"])
         m = full.reorder_costs(list(range(K1)))
-        pi_star = np.asarray(solve_lexicographic(m, on_infeasible="relax").solution.policy)
-        pb, _ = behaviour_with_concentrability(m, pi_star, float(prof["T_C"]))
-        data = []
-        for s in range(int(prof["seeds"])):
-            rng = np.random.default_rng(np.random.SeedSequence([1517, t, s]))
-            data.append(sample_dataset(full, pb, int(prof["T_N"]), mode="iid", rng=rng))
-        out.append(dict(T=float(T), model=m, full=full, pi_b=pb, optimum=_optimum(m, pb),
-                        data=data))  # fmt: skip
+        member = _member(m, full, _lex_optimum(m), prof["T_C"], n, (1517, t), seeds)
+        out.append(dict(T=float(T), **member))
     return out
 
 
@@ -288,8 +289,6 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
         if K == K1:
             for sweep, fams, n_key in (("C", c_family, "C_N"), ("T", t_family, "T_N")):
                 for fam in fams:
-                    fam.setdefault("model", m)
-                    fam.setdefault("full", base)
                     points += [(sweep, s, int(prof[n_key]), fam) for s in range(seeds)]
                     datasets += fam["data"]
         blocks, emps = [], []
@@ -404,6 +403,8 @@ def _bound(sw: dict[str, Any], K: int) -> np.ndarray:
     return np.sqrt(C) * T**2 * np.sqrt(sw["S"] * sw["A"] / np.asarray(sw["N"], float))
 
 
+_LEARNER = {"deep": "deep LexiSafe", "tab": "tabular LexiSafe, same data"}
+
 _QUANTITY = {
     "violation": lambda r, who="deep": r[f"{who}_violation"],
     "suboptimality": lambda r, who="deep": max(0.0, r[f"{who}_subopt"]),
@@ -415,7 +416,7 @@ def _fit_D(sw, regime, K, q, who="deep"):
     from .fitting import fit_exponent
 
     Y = _array(sw, regime, K, lambda r: _QUANTITY[q](r, who))
-    label = {"deep": "deep LexiSafe", "tab": "tabular LexiSafe, same data"}[who]
+    label = _LEARNER[who]
     return fit_exponent(
         np.asarray(sw["N"], float),
         Y,
@@ -427,6 +428,15 @@ def _fit_D(sw, regime, K, q, who="deep"):
     )
 
 
+def _knob_rows(sw: dict[str, Any], regime: str, knob: str) -> list[tuple[int, dict]]:
+    """The ``regime``'s rows of the ``knob`` (``"C"`` or ``"T"``) sweep, each with the index
+    of its point in ``sw[f"{knob}_sweep"][knob]`` (the nearest value: a row's T is
+    ``1/(1-gamma)`` of its model, recomputed)."""
+    x = np.asarray(sw[f"{knob}_sweep"][knob], float)
+    return [(int(np.argmin(np.abs(x - r[knob]))), r) for r in sw["rows"]
+            if r["regime"] == regime and r["sweep"] == knob]  # fmt: skip
+
+
 def _fit_knob(sw, regime, q, knob, who="deep"):
     """``q`` at the sweep's fixed ``|D|`` against ``C`` (the exact concentrability of the
     comparator, ``_c_family``; claimed ``+1/2``) or ``T = 1/(1-gamma)`` (``_t_family``, C held;
@@ -436,14 +446,13 @@ def _fit_knob(sw, regime, q, knob, who="deep"):
     info = sw[f"{knob}_sweep"]
     x = np.asarray(info[knob], float)
     Y = np.full((sw["seeds"], x.size), np.nan)
-    for r in sw["rows"]:
-        if r["regime"] == regime and r["sweep"] == knob:
-            Y[r["seed"], int(np.argmin(np.abs(x - r[knob])))] = _QUANTITY[q](r, who)
+    for i, r in _knob_rows(sw, regime, knob):
+        Y[r["seed"], i] = _QUANTITY[q](r, who)
     order = np.argsort(x)
     C = x if knob == "C" else np.asarray(info["C"], float)
     T = 1.0 / (1.0 - sw["gamma"]) if knob == "C" else x
     bound = (np.sqrt(C) * T**2 * np.sqrt(sw["S"] * sw["A"] / info["N"]))[order]
-    label = {"deep": "deep LexiSafe", "tab": "tabular LexiSafe, same data"}[who]
+    label = _LEARNER[who]
     held = "" if knob == "C" else f", C={info['C_target']:g}"
     return fit_exponent(
         x[order],
@@ -498,9 +507,21 @@ def _k_fit(sw, regime):
                          extra=dict(regime=regime, eps=e))  # fmt: skip
 
 
+def _point_means(rs: list[dict]) -> dict[str, Any]:
+    """Seed means over the rows ``rs`` of one point: each linear term's total = bias +
+    estimation + approximation (term 0: ``J_r* - J_r``; term j+1: ``J_cj - kappa_j``), the
+    violation and the suboptimality."""
+    mean = lambda k: np.mean([r[k] for r in rs], axis=0).tolist()  # noqa: E731
+    total = np.mean([[r["deep_subopt"], *r["deep_excess"]] for r in rs], axis=0)
+    return dict(terms="[J_r* - J_r, J_c_j - kappa_j ...]", total=total.tolist(),
+                bias=mean("bias"), estimation=mean("estimation"),
+                approximation=mean("approximation"),
+                violation=float(np.mean([r["deep_violation"] for r in rs])),
+                suboptimality=float(np.mean([r["deep_subopt"] for r in rs])))  # fmt: skip
+
+
 def _decomposition(sw: dict[str, Any], K: int) -> list[dict[str, Any]]:
-    """Seed means per (regime, |D|) of each linear term's total = bias + estimation +
-    approximation (term 0: ``J_r* - J_r``; term j+1: ``J_cj - kappa_j``)."""
+    """:func:`_point_means` per (regime, |D|) of the |D| sweep at ``K`` costs."""
     out = []
     for regime in REGIMES:
         for n in sw["N"]:
@@ -508,53 +529,40 @@ def _decomposition(sw: dict[str, Any], K: int) -> list[dict[str, Any]]:
                   and r["sweep"] == "D" and r["N"] == n]  # fmt: skip
             if not rs:
                 continue
-            mean = lambda k, rs=rs: np.mean([r[k] for r in rs], axis=0).tolist()  # noqa: E731
-            total = np.mean([[r["deep_subopt"], *r["deep_excess"]] for r in rs], axis=0)
-            out.append(dict(regime=regime, K=K, N=n, terms="[J_r* - J_r, J_c_j - kappa_j ...]",
-                            total=total.tolist(), bias=mean("bias"),
-                            estimation=mean("estimation"), approximation=mean("approximation"),
-                            violation=float(np.mean([r["deep_violation"] for r in rs])),
-                            suboptimality=float(np.mean([r["deep_subopt"] for r in rs])),
+            out.append(dict(regime=regime, K=K, N=n, **_point_means(rs),
                             suboptimality_unrestricted=float(
                                 np.mean([r["deep_subopt_unrestricted"] for r in rs]))))  # fmt: skip
     return out
 
 
 def _decomposition_knob(sw: dict[str, Any], knob: str) -> list[dict[str, Any]]:
-    """As :func:`_decomposition` for the ``C`` or ``T`` sweep: per (regime, knob value), with
-    the seed mean of deep-vs-tabular on the same data over that point's value scale."""
+    """:func:`_point_means` per (regime, knob value) of the ``C`` or ``T`` sweep, with the
+    seed mean of deep-vs-tabular on the same data over that point's value scale and whether
+    it is within the regression gate's tolerance."""
     info = sw[f"{knob}_sweep"]
     out = []
     for regime in REGIMES:
-        for v in sorted(info[knob]):
-            rs = [r for r in sw["rows"] if r["regime"] == regime and r["sweep"] == knob
-                  and abs(r[knob] - v) <= 1e-9 * max(1.0, abs(v))]  # fmt: skip
+        rows = _knob_rows(sw, regime, knob)
+        for i in np.argsort(info[knob]):
+            rs = [r for j, r in rows if j == i]
             if not rs:
                 continue
-            mean = lambda k, rs=rs: np.mean([r[k] for r in rs], axis=0).tolist()  # noqa: E731
-            total = np.mean([[r["deep_subopt"], *r["deep_excess"]] for r in rs], axis=0)
-            out.append({"regime": regime, "K": info["K"], "N": info["N"], knob: v,
-                        "terms": "[J_r* - J_r, J_c_j - kappa_j ...]", "total": total.tolist(),
-                        "bias": mean("bias"), "estimation": mean("estimation"),
-                        "approximation": mean("approximation"),
-                        "violation": float(np.mean([r["deep_violation"] for r in rs])),
-                        "suboptimality": float(np.mean([r["deep_subopt"] for r in rs])),
-                        "deep_vs_tab_over_scale": float(np.mean(
-                            [r["deep_vs_tab_over_scale"] for r in rs])),
-                        "approximation_trusted": bool(np.mean(
-                            [r["deep_vs_tab_over_scale"] for r in rs])
-                            <= sw["regression"][f"{regime} K={info['K']}"]["tol"])})  # fmt: skip
+            tol = sw["regression"][f"{regime} K={info['K']}"]["tol"]
+            ratio = float(np.mean([r["deep_vs_tab_over_scale"] for r in rs]))
+            out.append({"regime": regime, "K": info["K"], "N": info["N"], knob: info[knob][i],
+                        **_point_means(rs), "deep_vs_tab_over_scale": ratio,
+                        "approximation_trusted": bool(ratio <= tol)})  # fmt: skip
     return out
 
 
-def _knob_trust_text(sw: dict[str, Any], regime: str) -> str:
-    """The regression gate's reading at the C and T sweeps' points: where deep minus tabular
-    on the same data exceeds ``regression_tol`` of the value scale, that point's
-    approximation term is not trusted."""
+def _knob_trust_text(sw: dict[str, Any], regime: str, knob_rows: dict[str, list]) -> str:
+    """The regression gate's reading at the C and T sweeps' points (``knob_rows``: their
+    :func:`_decomposition_knob`): where deep minus tabular on the same data exceeds
+    ``regression_tol`` of the value scale, that point's approximation term is not trusted."""
     tol = sw["regression"][f"{regime} K={sw['C_sweep']['K']}"]["tol"]
     bad = [f"{knob}={row[knob]:.3g} ({row['deep_vs_tab_over_scale']:.3g})"
-           for knob in ("C", "T") for row in _decomposition_knob(sw, knob)
-           if row["regime"] == regime and row["deep_vs_tab_over_scale"] > tol]  # fmt: skip
+           for knob in ("C", "T") for row in knob_rows[knob]
+           if row["regime"] == regime and not row["approximation_trusted"]]  # fmt: skip
     if not (sw["C_sweep"]["C"] or sw["T_sweep"]["T"]):
         return ""
     if not bad:
@@ -590,6 +598,8 @@ _DEEP_IDS = (
 
 def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
     """One of the four ``.deep`` entries (module docstring), with its evidence written."""
+    from lexi_deep.device import platform_fingerprint
+
     from ..settings import profile_name
     from .fitting import (
         RULE,
@@ -632,6 +642,7 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
             comps[regime] += [_fit_D(sw, regime, K, "max") for K in sw["K"][1:]]
     for regime in REGIMES:
         comps[regime] = with_multiplicity(comps[regime])
+    knob_rows = {knob: _decomposition_knob(sw, knob) for knob in ("C", "T")}
     verdicts = {r: worst_verdict([f.verdict for f in comps[r]]) for r in REGIMES}
     parts = []
     for regime in REGIMES:
@@ -643,7 +654,7 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         line += f". Terms of {'J_r* - J_r' if t == 0 else 'J_c - kappa'} (K={K1}): "
         line += _terms_text(sw, regime, K1, t)
         if cid in ("thm1.statement.deep", "thm2.statement.deep"):
-            line += _knob_trust_text(sw, regime)
+            line += _knob_trust_text(sw, regime, knob_rows)
         parts.append(line)
     what = {
         "thm1.statement.deep": "violation max_j (J_cj - kappa_j)^+",
@@ -674,8 +685,8 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         figure=figure,
         components=[dict(role=r, **f.as_dict()) for r, f in zip(roles, all_f, strict=True)],
         decomposition={str(K): _decomposition(sw, K) for K in sw["K"]},
-        decomposition_C=_decomposition_knob(sw, "C"),
-        decomposition_T=_decomposition_knob(sw, "T"),
+        decomposition_C=knob_rows["C"],
+        decomposition_T=knob_rows["T"],
         C_sweep={k: v for k, v in sw["C_sweep"].items() if k != "infinite"},
         T_sweep={k: v for k, v in sw["T_sweep"].items() if k != "infinite"},
         regression=sw["regression"],

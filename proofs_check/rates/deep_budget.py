@@ -72,7 +72,7 @@ def ladder(profile: str, regime: str, steps: Sequence[int]) -> dict[str, Any]:
         )
         log.info("%s at %d updates: %s", regime, n,
                  {k: round(g["mean_over_scale"], 4) for k, g in gate.items()})  # fmt: skip
-    from ..outputs import platform_fingerprint
+    from lexi_deep.device import platform_fingerprint
 
     chosen = next((r["steps"] for r in rows if r["passed"]), None)
     return dict(profile=profile, regime=regime, ladder=rows, chosen=chosen,

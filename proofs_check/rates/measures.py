@@ -436,6 +436,13 @@ def _fit_near_tie(nt: NearTie, q: str, claimed: float) -> Fit:
     return f
 
 
+def _falsify_only(fits: list[Fit]) -> tuple[list[Fit], list[Fit]]:
+    """Fixed-instance fits only falsify: the ``inconsistent`` ones enter the headline, the
+    others are supplementary (``(entering, supplementary)``, each in the given order)."""
+    return ([f for f in fits if f.verdict == "inconsistent"],
+            [f for f in fits if f.verdict != "inconsistent"])  # fmt: skip
+
+
 def _theorem(cid: str, q: str, profile: str | None, C_key: str, sweeps: tuple[str, ...]) -> dict:
     p = profile_name(profile)
     prof, t0 = PROFILES[p], time.perf_counter()
@@ -458,8 +465,9 @@ def _theorem(cid: str, q: str, profile: str | None, C_key: str, sweeps: tuple[st
             lst += [_fit_knob(DA, qq, reg, CLAIMED["C"], 2.0, C_key)]
         lst += [_fit_knob(sw, qq, reg, 2.0, 2.0, C_key) for sw in (DT, TA, TC)]
     family = len(head) + len(fixed)
-    head += [f for f in fixed if f.verdict == "inconsistent"]
-    extra = [f for f in fixed if f.verdict != "inconsistent"] + extra
+    refuting, supplementary = _falsify_only(fixed)
+    head += refuting
+    extra = supplementary + extra
     bias = _biases([DC, DA, DT, TA, TC], f"{q}_paper_bias")
     res = _finish(cid, p, head, paper, extra, bias, t0, [DC, DA, DT, TA, TC], nts, est,
                   head_family=family)  # fmt: skip
@@ -648,8 +656,8 @@ def measure_thm3(profile: str | None = None) -> dict:
         f.extra["regime"] = LIMIT + " (fixed instances: falsify only)"
     if len(near) + len(fixed) != THM3_FAMILY:
         raise AssertionError(f"theorem_3 tests {len(near) + len(fixed)} fits, not {THM3_FAMILY}")
-    head = near + [f for f in fixed if f.verdict == "inconsistent"]
-    extra = [f for f in fixed if f.verdict != "inconsistent"]
+    refuting, extra = _falsify_only(fixed)
+    head = near + refuting
     bias = {
         "T1": _biases([gC, gc, aC, gT, aT, cT], "T1_paper_bias"),
         "T2": _biases([gC, gc, aC, gT, aT, cT], "T2_paper_bias"),

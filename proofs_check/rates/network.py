@@ -76,7 +76,7 @@ import numpy as np
 from lexi_tabular import garnet, tabular_iql
 from lexi_tabular.cmdp import TabularCMDP
 
-from ..outputs import output_path, platform_fingerprint, rel_path
+from ..outputs import output_path, rel_path
 from ..settings import profile_name
 from .fitting import (
     RESULTS_DIR,
@@ -367,6 +367,8 @@ def _fit(runs: NetworkRuns, idx: Sequence[int], q: str, label: str, prof: dict) 
 
 
 def _measure(profile: str) -> dict[str, Any]:
+    from lexi_deep.device import platform_fingerprint
+
     prof = NETWORK_PROFILES[profile]
     runs = network_runs(profile)
     wd, dw = prof["width_depth"], prof["depth_width"]

@@ -57,7 +57,7 @@ from lexi_tabular import evaluate, garnet, sample_dataset
 
 from .sweeps import PROFILES
 
-__all__ = ["N", "KS", "INTENDED", "TARGET", "errors", "verdicts", "power_table", "main"]
+__all__ = ["N", "KS", "INTENDED", "TARGET", "errors", "fits", "power_table", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -168,11 +168,6 @@ def fits(rep: int, n_seeds: int) -> dict[str, Any]:
     return {k: with_multiplicity([f], family_size=FAMILY[k])[0] for k, f in out.items()}
 
 
-def verdicts(n_seeds: int, rep: int = 0) -> dict[str, Any]:
-    """The fits of replication ``rep`` at ``n_seeds`` seeds."""
-    return fits(rep, n_seeds)
-
-
 def power_table(seeds: Sequence[int], reps: int) -> dict[str, Any]:
     """Per seed count: each learner's verdict counts over ``reps`` replications and its
     power (the fraction with the intended verdict); ``meets_target`` when all of them reach
@@ -183,7 +178,7 @@ def power_table(seeds: Sequence[int], reps: int) -> dict[str, Any]:
         t0 = time.perf_counter()
         counts: dict[str, dict[str, int]] = {k: {} for k in INTENDED}
         for r in range(reps):
-            for k, f in verdicts(int(n), r).items():
+            for k, f in fits(r, int(n)).items():
                 counts[k][f.verdict] = counts[k].get(f.verdict, 0) + 1
         powers = {k: counts[k].get(v, 0) / reps for k, v in INTENDED.items()}
         table[str(n)] = dict(

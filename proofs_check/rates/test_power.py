@@ -73,7 +73,7 @@ def test_knob_fit_at_fixed_d_consistent_at_the_claim_and_inconsistent_above(knob
 
 @pytest.fixture(scope="module")
 def at_near_tie_seeds():
-    return power.verdicts(int(CI["near_tie"]["seeds"]), 0)
+    return power.fits(0, int(CI["near_tie"]["seeds"]))
 
 
 def test_n_eps_fit_consistent_at_root_rate_and_inconsistent_at_quarter_rate(at_near_tie_seeds):
@@ -89,7 +89,7 @@ def test_chained_t_fit_consistent_below_the_claim_and_inconsistent_above(at_near
 
 
 def test_k_fit_consistent_for_linear_growth_and_inconsistent_for_quadratic():
-    f = power.verdicts(int(CI["K_seeds"]), 0)
+    f = power.fits(0, int(CI["K_seeds"]))
     assert f["K_lin"].verdict == "consistent", f["K_lin"].figure()
     assert f["K_quad"].verdict == "inconsistent", f["K_quad"].figure()
 
