@@ -342,20 +342,61 @@ def test_deep_entry_records_its_verdict_terms_and_prediction(cid):
     assert "rule v2" in p["rule"]
     assert Path(r["written"]["evidence"]).exists()
     if cid in ("thm1.statement.deep", "thm2.statement.deep"):
-        # the C (>= 1 decade) and T (>= 4x) sweeps of the same learners, decomposed per point
-        cs = r["C_sweep"]
-        assert max(cs["C_target"]) / min(cs["C_target"]) >= 10
-        assert np.allclose(cs["C"], cs["C_target"], rtol=1e-6)  # the exact C is the target's
-        assert max(r["T_sweep"]["T"]) / min(r["T_sweep"]["T"]) >= 4
-        assert np.allclose(r["T_sweep"]["C"], r["T_sweep"]["C_target"], rtol=1e-6)
-        knobs = {c["knob"] for c in r["components"] if c["role"] == "paper_total"}
-        assert knobs == {"|D|", "C", "T"}, knobs
-        assert set(p["claimed"]) == {"|D|", "C", "T = 1/(1-gamma)"}
-        for key in ("decomposition_C", "decomposition_T"):
-            assert r[key]
-            for row in r[key]:
-                s = np.add(np.add(row["bias"], row["estimation"]), row["approximation"])
-                assert np.allclose(s, row["total"], atol=1e-9), (key, row)
+        check_knob_sweeps(r)
+
+
+def check_knob_sweeps(r: dict) -> None:
+    """A theorem_1 / theorem_2 ``.deep`` entry's C (>= 1 decade) and T (>= 4x) sweeps: the
+    same learners, fitted against both knobs in the paper regime, decomposed per point."""
+    cs = r["C_sweep"]
+    assert max(cs["C_target"]) / min(cs["C_target"]) >= 10
+    assert np.allclose(cs["C"], cs["C_target"], rtol=1e-6)  # the exact C is the target's
+    assert max(r["T_sweep"]["T"]) / min(r["T_sweep"]["T"]) >= 4
+    assert np.allclose(r["T_sweep"]["C"], r["T_sweep"]["C_target"], rtol=1e-6)
+    knobs = {c["knob"] for c in r["components"] if c["role"] == "paper_total"}
+    assert knobs == {"|D|", "C", "T"}, knobs
+    assert set(r["prediction"]["claimed"]) == {"|D|", "C", "T = 1/(1-gamma)"}
+    for key in ("decomposition_C", "decomposition_T"):
+        assert r[key]
+        for row in r[key]:
+            s = np.add(np.add(row["bias"], row["estimation"]), row["approximation"])
+            assert np.allclose(s, row["total"], atol=1e-9), (key, row)
+
+
+def _broken_knob_evidence():
+    """The committed thm2.statement.deep evidence, and one break of each kind the check
+    must catch."""
+    import copy
+    import json
+
+    from proofs_check.outputs import TRACKED_RESULTS
+
+    ev = json.loads((TRACKED_RESULTS / "rates/ci/thm2_statement_deep.json").read_text())
+
+    def broken(edit):
+        e = copy.deepcopy(ev)
+        edit(e)
+        return e
+
+    return ev, {
+        "C under a decade": broken(lambda e: e["C_sweep"].update(C_target=[2.0, 4.0, 8.0, 19.0])),
+        "C off its target": broken(lambda e: e["C_sweep"]["C"].__setitem__(0, 2.1)),
+        "T under 4x": broken(lambda e: e["T_sweep"].update(T=[2.5, 5.0, 9.0])),
+        "no T fit": broken(lambda e: e.update(components=[
+            c for c in e["components"] if c["knob"] != "T"])),
+        "terms do not add up": broken(
+            lambda e: e["decomposition_C"][0]["bias"].__setitem__(0, 9.0)),
+        "no T decomposition": broken(lambda e: e.update(decomposition_T=[])),
+    }  # fmt: skip
+
+
+def test_negative_control_the_knob_sweep_check_catches_each_break():
+    ev, breaks = _broken_knob_evidence()
+    check_knob_sweeps(ev)  # the committed evidence passes
+    for name, e in breaks.items():
+        with pytest.raises(AssertionError):
+            check_knob_sweeps(e)
+            pytest.fail(f"{name}: not caught")
 
 
 def test_block_buffer_gives_each_agent_its_own_dataset():
