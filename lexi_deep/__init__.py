@@ -11,6 +11,7 @@ from .config import (
     LexiSafeConfig,
     episodic_to_value_threshold,
 )
+from .convergence import ConvergenceMonitor, StoppingRule
 from .coptidice import COptiDICEConfig, COptiDICETrainer
 from .cpq import CPQConfig, CPQTrainer
 from .device import DEVICE_TYPES, DeviceUnavailableError, resolve_device
@@ -26,6 +27,7 @@ from .evaluation import (
 from .losses import (
     awr_loss,
     awr_weight,
+    batch_mean,
     cost_phase_policy_loss,
     expectile_loss,
     lagrange_update,
@@ -95,6 +97,9 @@ __all__ = [
     "TrainResult",
     "WeightedIQLTrainer",
     "awr_loss",
+    "batch_mean",
+    "StoppingRule",
+    "ConvergenceMonitor",
     "awr_weight",
     "build_policy",
     "build_trainer",

@@ -49,6 +49,10 @@ class Batch(NamedTuple):
     """``(G, N, d)`` features of s'."""
     not_done: torch.Tensor
     """``(G, N)``: 0 where the transition is terminal (no bootstrap), else 1."""
+    weight: torch.Tensor | None = None
+    """``(G, N)`` row weights, each agent's summing to 1, of a compressed batch
+    (``ReplayBuffer.compressed``: distinct rows weighted by their frequency); ``None`` for a
+    minibatch, whose rows count equally."""
 
 
 def _fail(key: str, problem: str) -> InvalidDatasetError:
@@ -341,6 +345,7 @@ class ReplayBuffer:
         if len(self) == 0:
             raise InvalidDatasetError("the dataset (after the row mask) has no transitions")
         self.device = torch.device(device)
+        self._compressed: tuple[torch.Tensor, torch.Tensor] | None = None
         if self.device.type != "cpu":
             for name in ("obs", "next_obs", "act", "rew", "cost", "not_done"):
                 setattr(self, name, getattr(self, name).to(self.device))
@@ -368,6 +373,48 @@ class ReplayBuffer:
         """The whole buffer as one batch, repeated for ``n_agents``."""
         idx = torch.arange(len(self), device=self.device).expand(n_agents, -1)
         return self.take(idx)
+
+    def compressed(self, n_agents: int = 1) -> Batch:
+        """The whole buffer as its distinct rows, each weighted by its frequency
+        (``Batch.weight`` = count / N), repeated for ``n_agents``.
+
+        Every loss of the trainers is a mean over the batch rows of a function of one row,
+        so on this batch it equals the loss on ``all()`` (up to float summation order) at a
+        fraction of the cost when rows repeat: a dataset drawn from a finite CMDP has at
+        most S A S' distinct transitions whatever its size. Rows are compared bit for bit
+        over every field (features, action, reward, costs, next features, done).
+        """
+        if self._compressed is None:
+            act = self.act.reshape(len(self), -1).to(torch.float64)
+            rows = torch.cat(
+                [
+                    self.obs.double(),
+                    act,
+                    self.rew[:, None].double(),
+                    self.cost.double(),
+                    self.next_obs.double(),
+                    self.not_done[:, None].double(),
+                ],
+                dim=1,
+            ).cpu()
+            uniq, inverse, counts = np.unique(
+                rows.numpy(), axis=0, return_inverse=True, return_counts=True
+            )
+            inverse = np.asarray(inverse).reshape(-1)
+            first = np.full(len(uniq), len(self), dtype=np.int64)
+            np.minimum.at(first, inverse, np.arange(len(self)))
+            self._compressed = (
+                torch.as_tensor(first, device=self.device),
+                torch.as_tensor(counts / counts.sum(), dtype=torch.float32, device=self.device),
+            )
+        idx, w = self._compressed
+        batch = self.take(idx.expand(n_agents, -1))
+        return batch._replace(weight=w.expand(n_agents, -1))
+
+    @property
+    def n_distinct(self) -> int:
+        """The number of distinct rows (the width of ``compressed()``)."""
+        return int(self.compressed(1).rew.shape[-1])
 
 
 def initial_state_tensors(

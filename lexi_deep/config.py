@@ -68,6 +68,10 @@ class LexiSafeConfig:
 
     batch_size: int = 2048
     """Minibatch size |B| (paper: 2048)."""
+    full_batch: bool = False
+    """Every update on the whole dataset, compressed to its distinct rows weighted by their
+    counts (``ReplayBuffer.compressed``): the exact empirical loss, deterministic;
+    ``batch_size`` is then unused. Off: minibatches of ``batch_size`` drawn uniformly."""
     gamma: float = 0.995
     """Discount factor (paper: 0.995)."""
     beta_c: float = 1.0

@@ -48,7 +48,7 @@ import torch
 
 from .buffer import Batch, initial_state_tensors
 from .config import LexiSafeConfig
-from .losses import lagrange_update
+from .losses import batch_mean, lagrange_update
 from .networks import EnsembleMLP
 
 __all__ = [
@@ -113,12 +113,18 @@ def optimal_correction(e: torch.Tensor, alpha: float, f: str) -> torch.Tensor:
 
 
 def coptidice_nu_loss(
-    e: torch.Tensor, nu0: torch.Tensor, gamma: float, alpha: float, f: str
+    e: torch.Tensor,
+    nu0: torch.Tensor,
+    gamma: float,
+    alpha: float,
+    f: str,
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The dual loss per agent and the correction: ``((1 - gamma) nu0 + mean_N[w* e - alpha
-    f(w*)], w*)`` for ``e`` ``(G, N)`` and ``nu0 = E_{s0}[nu(s0)]`` ``(G,)``."""
+    f(w*)], w*)`` for ``e`` ``(G, N)`` and ``nu0 = E_{s0}[nu(s0)]`` ``(G,)``; ``weight``: the
+    row weights of a compressed batch (``losses.batch_mean``)."""
     w = optimal_correction(e, alpha, f)
-    return (1.0 - gamma) * nu0 + (w * e - alpha * f_divergence(w, f)).mean(-1), w
+    return (1.0 - gamma) * nu0 + batch_mean(w * e - alpha * f_divergence(w, f), weight), w
 
 
 class COptiDICETrainer:
@@ -170,7 +176,7 @@ class COptiDICETrainer:
 
     def _nu0(self, batch: Batch, nu_s: torch.Tensor) -> torch.Tensor:
         if self.init_obs is None:
-            return nu_s.mean(-1)
+            return batch_mean(nu_s, batch.weight)
         return (self.nu(self.init_obs).squeeze(-1) * self.init_w).sum(-1)
 
     def advantage(self, batch: Batch, nu_s: torch.Tensor, nu_next: torch.Tensor) -> torch.Tensor:
@@ -194,7 +200,7 @@ class COptiDICETrainer:
         nu_next = self.nu(batch.next_obs).squeeze(-1)
         e = self.advantage(batch, nu_s, nu_next)
         loss, w = coptidice_nu_loss(e, self._nu0(batch, nu_s), cfg.gamma, opt.alpha,
-                                    opt.f_divergence)  # fmt: skip
+                                    opt.f_divergence, batch.weight)  # fmt: skip
         total = loss.sum()
         info = {"nu_loss": self._check("nu_loss", total, self.step) / G}
         self.nu_opt.zero_grad(set_to_none=True)
@@ -202,17 +208,21 @@ class COptiDICETrainer:
         self.nu_opt.step()
         with torch.no_grad():
             w = w.detach()
-            c_hat = torch.einsum("gn,gnk->gk", w, batch.cost) / w.shape[-1] / (1.0 - cfg.gamma)
+            # E_D[w c] / (1 - gamma): the batch mean, or the compressed batch's weighted sum
+            wn = w / w.shape[-1] if batch.weight is None else w * batch.weight
+            c_hat = torch.einsum("gn,gnk->gk", wn, batch.cost) / (1.0 - cfg.gamma)
             self.lam = lagrange_update(self.lam, c_hat, self.kappa, cfg.lambda_lr)
             w_pi = self.weights(batch)
         logp = self.policy.log_prob(batch.obs, batch.act)
-        pol = -(w_pi * logp).mean(-1).sum()
+        pol = -batch_mean(w_pi * logp, batch.weight).sum()
         info["policy_loss"] = self._check("policy_loss", pol, self.step) / G
         self.policy_opt.zero_grad(set_to_none=True)
         pol.backward()
         self.policy_opt.step()
-        info["w_mean"] = float(w.mean())
-        info["divergence"] = float(f_divergence(w, opt.f_divergence).mean())
+        info["w_mean"] = float(batch_mean(w, batch.weight).mean())
+        info["divergence"] = float(
+            batch_mean(f_divergence(w, opt.f_divergence), batch.weight).mean()
+        )
         for k in range(self.lam.shape[1]):
             info[f"lambda{k}"] = float(self.lam[:, k].mean())
             info[f"c_tilde{k}"] = float(c_hat[:, k].mean())

@@ -52,6 +52,7 @@ from torch import nn
 
 from .buffer import Batch
 from .config import LexiSafeConfig
+from .losses import batch_mean
 from .networks import CategoricalPolicy, Critics, EnsembleMLP, soft_update
 
 __all__ = [
@@ -305,9 +306,17 @@ class CPQTrainer:
         if self.discrete:
             with torch.no_grad():
                 mask = discrete_ood_mask(self.behaviour.probs(batch.obs), opt.ood_prob)
+                if batch.weight is not None:  # a compressed batch: rows count by frequency
+                    mask = mask * batch.weight[..., None]
             q = self._all_actions(batch.obs, target=False)[:, :, 1:]  # (G, T, K, N, A)
             present = (mask.sum((-2, -1)) > 0).to(q.dtype)
             return _masked_mean(q, mask[:, None, None], (-2, -1)), present
+        if batch.weight is not None:
+            raise ValueError(
+                "cpq with continuous actions: its OOD actions are a quantile of sampled "
+                "actions, which a compressed (weighted) batch does not reproduce; train it on "
+                "minibatches (full_batch=False)"
+            )
         G, N, d = batch.obs.shape
         n = opt.n_action_samples
         obs = batch.obs.unsqueeze(1).expand(G, n, N, d).reshape(G, n * N, d)
@@ -323,7 +332,7 @@ class CPQTrainer:
     def behaviour_step(self, batch: Batch) -> float:
         """One step of the behaviour model (VAE loss, or the classifier's NLL)."""
         if self.discrete:
-            loss = -self.behaviour.log_prob(batch.obs, batch.act).mean(-1).sum()
+            loss = -batch_mean(self.behaviour.log_prob(batch.obs, batch.act), batch.weight).sum()
         else:
             loss = self.behaviour.loss(batch.obs, batch.act, self.options.vae_beta, self.gen)
             loss = loss.sum()
@@ -340,7 +349,7 @@ class CPQTrainer:
         y_r, y_c = self.targets(batch)
         y = torch.cat([y_r.unsqueeze(1), y_c], dim=1)  # (G, M, N)
         q = self.critics.q_values(batch.obs, batch.act)  # (G, T, M, N)
-        td = ((q - y[:, None]) ** 2).mean(-1)  # (G, T, M)
+        td = batch_mean((q - y[:, None]) ** 2, batch.weight)  # (G, T, M)
         qc_ood, present = self.ood_cost_values(batch)  # (G, T, K), (G,)
         qc_thres = opt.qc_scale * self.kappa
         alpha = self.log_alpha.exp()[:, None] * present[:, None, None]  # (G, 1, K)
@@ -373,11 +382,12 @@ class CPQTrainer:
             with torch.no_grad():
                 q = self._twins(self._all_actions(batch.obs, target=False))  # (G, M, N, A)
                 v = safe_mask(q[:, 1:], self.kappa) * q[:, 0]
-            loss = -(self.policy.probs(batch.obs) * v).sum(-1).mean(-1).sum()
+            loss = -batch_mean((self.policy.probs(batch.obs) * v).sum(-1), batch.weight).sum()
         else:
             a = self.policy.act(batch.obs, deterministic=False, generator=self.gen)
             q = self._twins(self.critics.q_values(batch.obs, a))  # (G, M, N)
-            loss = -(safe_mask(q[:, 1:].detach(), self.kappa) * q[:, 0]).mean(-1).sum()
+            loss = -batch_mean(safe_mask(q[:, 1:].detach(), self.kappa) * q[:, 0], batch.weight)
+            loss = loss.sum()
         value = self._check("policy_loss", loss, self.step)
         self.policy_opt.zero_grad(set_to_none=True)
         loss.backward()

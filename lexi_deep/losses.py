@@ -1,7 +1,10 @@
 """The losses of IQL and LexiSafe as pure tensor functions (eq_3 to eq_18).
 
 Element-wise losses (``expectile_loss``, ``td_loss``) return one value per element and the
-caller reduces; policy losses return the batch mean over the last axis.
+caller reduces; policy losses return the batch mean over the last axis. Every reduction over
+the batch axis goes through ``batch_mean``: the plain mean of a minibatch, or the mean of a
+compressed batch (distinct rows weighted by their frequency, ``ReplayBuffer.compressed``),
+which is the same number as the plain mean over the uncompressed rows.
 
 Signs. The paper prints the cost-phase loss (after eq_8, eq_15) as
 ``E[-exp(-beta_c A^c) log pi]``: a weighted negative log-likelihood whose weight favours
@@ -18,6 +21,7 @@ from __future__ import annotations
 import torch
 
 __all__ = [
+    "batch_mean",
     "expectile_loss",
     "td_loss",
     "awr_weight",
@@ -27,6 +31,15 @@ __all__ = [
     "lagrange_update",
     "smooth_cost_estimate",
 ]
+
+
+def batch_mean(x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """The mean of ``x`` ``(G, ..., N)`` over its last (batch) axis: ``x.mean(-1)``, or with
+    row weights ``weight`` ``(G, N)`` (each agent's summing to 1) ``sum_n w_n x_n``."""
+    if weight is None:
+        return x.mean(-1)
+    w = weight.reshape(weight.shape[0], *([1] * (x.ndim - 2)), weight.shape[-1])
+    return (x * w).sum(-1)
 
 
 def expectile_loss(u: torch.Tensor, xi: float | torch.Tensor) -> torch.Tensor:
@@ -55,16 +68,21 @@ def awr_weight(x: torch.Tensor, clip: float) -> torch.Tensor:
 
 
 def awr_loss(
-    log_prob: torch.Tensor, x: torch.Tensor, clip: float, normalize: bool = False
+    log_prob: torch.Tensor,
+    x: torch.Tensor,
+    clip: float,
+    normalize: bool = False,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Advantage-weighted regression ``-mean(min(exp(x), clip) * log pi(a|s))`` over the
     last axis (IQL's policy extraction with ``x = beta A``). With ``normalize`` the exponent
     is shifted by its maximum over the last axis first (``x - max x``: every weight in
     (0, 1], the loss scaled by one positive constant per batch, the same per-state fixed
-    point ``pi ∝ pi_b exp(x)``)."""
+    point ``pi ∝ pi_b exp(x)``). ``weight``: row weights of a compressed batch
+    (``batch_mean``)."""
     if normalize:
         x = x - x.detach().amax(-1, keepdim=True)
-    return -(awr_weight(x, clip) * log_prob).mean(-1)
+    return -batch_mean(awr_weight(x, clip) * log_prob, weight)
 
 
 def cost_phase_policy_loss(
@@ -77,6 +95,7 @@ def cost_phase_policy_loss(
     adv_prev: torch.Tensor | None = None,
     variant: str = "intended",
     normalize: bool = False,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cost phase j: ``E[-exp(-beta_c A^c_j) log pi]`` (the loss after eq_8 / eq_15, the same
     in both variants).
@@ -85,14 +104,14 @@ def cost_phase_policy_loss(
     advantages of the higher-priority costs), the exponent also gets
     ``- sum_i lambda_i A^c_i``: the Lagrange form of the restriction to Pi_{j-1}
     (Definition 3). ``variant`` is accepted for symmetry; both variants agree here.
-    ``normalize``: see ``awr_loss``.
+    ``normalize``, ``weight``: see ``awr_loss``.
     """
     if variant not in ("printed", "intended"):
         raise ValueError(f"variant = {variant!r}: expected 'printed' or 'intended'")
     x = -beta_c * adv_c
     if lam_prev is not None and adv_prev is not None and adv_prev.shape[-2] > 0:
         x = x - (lam_prev.unsqueeze(-1) * adv_prev).sum(-2)
-    return awr_loss(log_prob, x, clip, normalize)
+    return awr_loss(log_prob, x, clip, normalize, weight)
 
 
 def reward_phase_policy_loss(
@@ -105,21 +124,22 @@ def reward_phase_policy_loss(
     clip: float,
     variant: str = "intended",
     normalize: bool = False,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Reward phase: exponent ``beta_r (A^r - sum_j lambda_j / beta_r A^c_j)`` =
     ``beta_r A^r - sum_j lambda_j A^c_j`` (eq_11 / eq_18's loss).
 
     Shapes: ``log_prob, adv_r`` ``(..., N)``; ``adv_c`` ``(..., K, N)``; ``lam`` ``(..., K)``.
     ``"intended"``: ``E[-w log pi]`` (weighted NLL); ``"printed"``: ``E[+w log pi]``.
-    ``normalize``: see ``awr_loss``.
+    ``normalize``, ``weight``: see ``awr_loss``.
     """
     x = beta_r * adv_r - (lam.unsqueeze(-1) * adv_c).sum(-2)
     if variant == "intended":
-        return awr_loss(log_prob, x, clip, normalize)
+        return awr_loss(log_prob, x, clip, normalize, weight)
     if normalize:
         x = x - x.detach().amax(-1, keepdim=True)
     if variant == "printed":
-        return (awr_weight(x, clip) * log_prob).mean(-1)
+        return batch_mean(awr_weight(x, clip) * log_prob, weight)
     raise ValueError(f"variant = {variant!r}: expected 'printed' or 'intended'")
 
 

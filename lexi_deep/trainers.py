@@ -38,6 +38,7 @@ from .config import LexiSafeConfig
 from .device import resolve_device
 from .losses import (
     awr_loss,
+    batch_mean,
     cost_phase_policy_loss,
     expectile_loss,
     lagrange_update,
@@ -172,7 +173,7 @@ class BCTrainer:
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One gradient step on the NLL of the batch's actions."""
-        loss = -self.policy.log_prob(batch.obs, batch.act).mean(-1).sum()
+        loss = -batch_mean(self.policy.log_prob(batch.obs, batch.act), batch.weight).sum()
         value = _check("policy_loss_bc", loss, self.step)
         self.policy_opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -240,14 +241,15 @@ class IQLTrainer:
         # Q's backward runs before V's forward (the losses share no parameters, so the
         # gradients are those of q_sum + v_sum): Q's activations are still in cache.
         q = crit.q_values(batch.obs, batch.act)
-        q_loss = td_loss(
-            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], self.gamma
-        ).mean(-1)  # (G, T, M)
+        q_loss = batch_mean(
+            td_loss(q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], self.gamma),
+            batch.weight,
+        )  # (G, T, M)
         q_sum = q_loss.sum()
         info = {"q_loss": _check("q_loss", q_sum, self.step)}
         q_sum.backward()
         v = crit.values(batch.obs)
-        v_loss = expectile_loss(q_t - v, self.xi[:, None]).mean(-1)  # (G, M)
+        v_loss = batch_mean(expectile_loss(q_t - v, self.xi[:, None]), batch.weight)  # (G, M)
         v_sum = v_loss.sum()
         info["v_loss"] = _check("v_loss", v_sum, self.step)
         v_sum.backward()
@@ -281,7 +283,7 @@ class IQLTrainer:
             0,
             "policy_loss_reward",
             batch,
-            lambda logp: awr_loss(logp, cfg.beta_r * adv[:, 0], cfg.exp_clip),
+            lambda logp: awr_loss(logp, cfg.beta_r * adv[:, 0], cfg.exp_clip, weight=batch.weight),
         )
         self.step += 1
         return info
@@ -417,9 +419,10 @@ class LexiSafeTrainer(IQLTrainer):
         with torch.no_grad():
             v_next, _ = self._policy_values(batch.next_obs, target=True)  # (G, M, N)
         q = self.fqe.q_values(batch.obs, batch.act)  # (G, T, M, N)
-        loss = td_loss(
-            q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], self.gamma
-        ).mean(-1)
+        loss = batch_mean(
+            td_loss(q, signal[:, None], v_next[:, None], batch.not_done[:, None, None], self.gamma),
+            batch.weight,
+        )
         total = loss.sum()
         info = {"fqe_loss": _check("fqe_loss", total, self.step) / cfg.n_agents}
         self.fqe_opt.zero_grad(set_to_none=True)
@@ -435,10 +438,10 @@ class LexiSafeTrainer(IQLTrainer):
     def policy_cost_estimate(self, batch: Batch) -> torch.Tensor:
         """The closed-loop ``J_hat_cj`` ``(G, K)`` (``set_initial_states``)."""
         with torch.no_grad():
-            obs = self.init_obs if self.init_obs is not None else batch.obs
-            v, _ = self._policy_values(obs, target=True)  # (G, M, N0)
-            if self.init_w is None:
-                return v[:, 1:].mean(-1)
+            if self.init_obs is None:
+                v, _ = self._policy_values(batch.obs, target=True)  # (G, M, N)
+                return batch_mean(v[:, 1:], batch.weight)
+            v, _ = self._policy_values(self.init_obs, target=True)  # (G, M, N0)
             return (v[:, 1:] * self.init_w).sum(-1)
 
     def _lam_for_loss(self, lam: torch.Tensor, beta: float) -> torch.Tensor:
@@ -471,6 +474,7 @@ class LexiSafeTrainer(IQLTrainer):
                 lam_prev=lam_prev,
                 adv_prev=adv_prev,
                 variant=cfg.variant,
+                weight=batch.weight,
                 **kw,
             ),
         )
@@ -503,6 +507,7 @@ class LexiSafeTrainer(IQLTrainer):
                 beta_r,
                 clip=cfg.exp_clip,
                 variant=cfg.variant,
+                weight=batch.weight,
                 **kw,
             ),
         )
@@ -520,7 +525,7 @@ class LexiSafeTrainer(IQLTrainer):
         if cfg.cost_estimate == "policy":
             c_hat = self.policy_cost_estimate(batch)  # closed loop: J_hat_cj(pi_theta)
         else:
-            c_hat = v_new[:, 1:].mean(-1)  # L9: (G, K)
+            c_hat = batch_mean(v_new[:, 1:], batch.weight)  # L9: (G, K)
         if self.c_tilde_started:
             self.c_tilde = smooth_cost_estimate(self.c_tilde, c_hat, cfg.alpha)  # L10
         else:

@@ -27,6 +27,7 @@ from lexi_tabular.errors import InvalidCMDPError, InvalidDatasetError
 
 from .buffer import ReplayBuffer, check_action_range, get_field, n_rows, safe_trajectory_mask
 from .config import LexiSafeConfig
+from .convergence import ConvergenceMonitor, StoppingRule
 from .device import resolve_device
 from .trainers import ALGORITHMS, NonFiniteLossError, build_trainer, initial_state_rows
 
@@ -55,6 +56,12 @@ class TrainResult:
     buffer: ReplayBuffer
     history: list[dict[str, float]] = field(default_factory=list)
     steps: int = 0
+    converged: bool | None = None
+    """With a stopping rule: whether it was met before the step budget ran out (None: no
+    rule was given)."""
+    changes: dict[str, float] = field(default_factory=dict)
+    """With a stopping rule: the last measured changes (``policy_change``,
+    ``lambda_change``, each ``<loss>_change``; ``lexi_deep.convergence``)."""
 
 
 def sampling_generator(seed: int) -> torch.Generator:
@@ -72,9 +79,11 @@ def save_checkpoint(
     config: LexiSafeConfig,
     algorithm: str,
     baseline_config: Any = None,
+    stop: dict[str, Any] | None = None,
 ) -> None:
     """Write a checkpoint atomically (a temporary file, then ``os.replace``);
-    ``baseline_config`` (a baseline's own hyperparameters) is stored as a dict, or None."""
+    ``baseline_config`` (a baseline's own hyperparameters) is stored as a dict, or None;
+    ``stop``: the stopping rule's window (``ConvergenceMonitor.state_dict``), or None."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(
@@ -85,6 +94,7 @@ def save_checkpoint(
             "config": asdict(config),
             "algorithm": algorithm,
             "baseline_config": None if baseline_config is None else asdict(baseline_config),
+            "stop": stop,
         },
         tmp,
     )
@@ -240,6 +250,130 @@ def initial_observations(
     return obs[rows].reshape(len(rows), -1), np.full(len(rows), 1.0 / len(rows))
 
 
+def _build_buffer(
+    config: LexiSafeConfig,
+    dataset: Any,
+    algorithm: str,
+    kappa_episode: Any,
+    buffer: ReplayBuffer | None,
+    n_states: int | None,
+    n_actions: int | None,
+    features: Any,
+    max_action: float,
+) -> ReplayBuffer:
+    """Loading: the run's buffer (BC-Safe's rows restricted to the safe trajectories), or the
+    prebuilt ``buffer`` with its continuous actions checked against ``max_action``."""
+    if buffer is None:
+        n_rows(dataset)  # an empty or missing dataset is named before anything else
+        mask = None
+        if algorithm == "bc_safe":
+            if kappa_episode is None:
+                raise ValueError("bc_safe: pass kappa_episode (per-episode cost budgets)")
+            mask = safe_trajectory_mask(dataset, kappa_episode)
+        return ReplayBuffer(
+            dataset,
+            n_states=n_states,
+            n_actions=n_actions,
+            features=features,
+            mask=mask,
+            device=resolve_device(config.device),
+            max_action=max_action,
+        )
+    if not buffer.discrete:
+        try:
+            check_action_range(buffer.act.cpu().numpy(), max_action)
+        except InvalidDatasetError as exc:
+            raise InvalidDatasetError(f"buffer: {exc}") from None
+    return buffer
+
+
+def _set_start_states(
+    trainer: Any,
+    config: LexiSafeConfig,
+    algorithm: str,
+    dataset: Any,
+    buffer: ReplayBuffer,
+    features: Any,
+    initial_states: Any,
+    initial_weights: Any,
+) -> None:
+    """The start states of LexiSafe's closed-loop estimate and COptiDICE's start-state term:
+    the given ones, else the dataset's own (``initial_observations``)."""
+    if not (
+        (algorithm == "lexisafe" and config.cost_estimate == "policy") or algorithm == "coptidice"
+    ):
+        return
+    if initial_states is None and dataset is not None:
+        starts = initial_observations(dataset, buffer, features)
+        if starts is None:
+            what = (
+                "coptidice: its start-state term (1 - gamma) E_{s0}[nu(s0)]"
+                if algorithm == "coptidice"
+                else "cost_estimate='policy': the closed-loop estimate"
+            )
+            warnings.warn(
+                f"{what} uses the batch states: the dataset is iid tabular data without "
+                "initial_states (so this averages over d_D, not d0); pass "
+                "initial_states (e.g. np.eye(S)) and initial_weights (d0)",
+                stacklevel=3,
+            )
+        else:
+            initial_states, initial_weights = starts
+    if initial_states is not None:
+        trainer.set_initial_states(initial_states, initial_weights)
+
+
+def _resume(
+    checkpoint_path: str | os.PathLike,
+    trainer: Any,
+    gen: torch.Generator,
+    monitor: ConvergenceMonitor | None,
+    config: LexiSafeConfig,
+    algorithm: str,
+    baseline_config: Any,
+) -> int:
+    """Checkpointing, on the way in: restore the trainer, the sampling stream and the stopping
+    rule's window from ``checkpoint_path``; returns the step it was written at."""
+    ckpt = load_checkpoint(checkpoint_path)
+    same_baseline = ckpt.get("baseline_config") == (
+        None if baseline_config is None else asdict(baseline_config)
+    )
+    if ckpt["config"] != asdict(config) or ckpt["algorithm"] != algorithm or not same_baseline:
+        raise ValueError(f"{checkpoint_path}: written with another config or algorithm")
+    trainer.load_state_dict(ckpt["trainer"])
+    gen.set_state(ckpt["generator"])
+    if monitor is not None and ckpt.get("stop") is not None:
+        monitor.load_state_dict(ckpt["stop"])
+    return int(ckpt["step"])
+
+
+class _Progress:
+    """Progress on stderr: a tqdm bar on a terminal, a plain labelled line otherwise."""
+
+    def __init__(self, config: LexiSafeConfig, algorithm: str, steps: int, start: int, on: bool):
+        self.config, self.algorithm, self.steps, self.start = config, algorithm, steps, start
+        self.on, self.tty = on, on and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.bar = tqdm(
+            total=steps, initial=start, desc=algorithm, disable=not self.tty, file=sys.stderr,
+            leave=True,
+        )  # fmt: skip
+
+    def show(self, done: int, info: dict[str, float]) -> None:
+        with np.errstate(invalid="ignore"):  # +inf and -inf thresholds: nan
+            fields = progress_fields(info, np.mean(self.config.kappas, axis=0))
+        if self.tty:
+            self.bar.set_postfix(fields, refresh=False)
+        elif self.on:
+            rate = (done - self.start) / max(time.perf_counter() - self.t0, 1e-9)
+            bits = " ".join(f"{k}={v}" for k, v in fields.items())
+            print(
+                f"[{self.algorithm}] step {done}/{self.steps} ({rate:.0f} it/s) {bits}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
 def train(
     config: LexiSafeConfig,
     dataset: Any,
@@ -263,14 +397,18 @@ def train(
     initial_states: Any = None,
     initial_weights: Any = None,
     baseline_config: Any = None,
+    stop: StoppingRule | None = None,
+    stop_cmdp: Any = None,
 ) -> TrainResult:
     """Train ``algorithm`` (one of ``ALGORITHMS``) on ``dataset`` until ``steps`` gradient
-    steps in total have run.
+    steps in total have run, or, with ``stop``, until its stopping rule is met.
 
     Args:
-        config: hyperparameters (``config.seed`` seeds initialisation and sampling).
+        config: hyperparameters (``config.seed`` seeds initialisation and sampling;
+            ``config.full_batch``: every step on the compressed dataset).
         dataset: DSRL-layout mapping or ``OfflineDataset`` (see ``ReplayBuffer``).
-        steps: total number of gradient steps (including those of a resumed checkpoint).
+        steps: total number of gradient steps (including those of a resumed checkpoint);
+            with ``stop``, the most steps the run may take.
         cost_weights: weights w_j of ``weighted_iql``.
         kappa_episode: per-episode cost budgets of ``bc_safe``'s trajectory filter.
         log_every: metrics (averaged over agents) are recorded every this many steps and
@@ -292,6 +430,10 @@ def train(
             data without ``initial_states`` a warning, and the batch states.
         baseline_config: the own hyperparameters of ``coptidice`` (``COptiDICEConfig``) or
             ``cpq`` (``CPQConfig``), passed to ``build_trainer``; None gives their defaults.
+        stop: a ``StoppingRule`` (``lexi_deep.convergence``): the run ends at the first check
+            where it is met, and ``TrainResult.converged`` says whether it was.
+        stop_cmdp: a ``TabularCMDP`` of the dataset's states: the rule then compares the
+            policy by its exact returns instead of its action probabilities.
 
     Raises:
         InvalidDatasetError: the dataset is malformed (checked before anything else:
@@ -308,27 +450,12 @@ def train(
         raise ValueError(f"steps = {steps!r}: must be an integer >= 0")
     if not (isinstance(max_action, (int, float, np.number)) and 0 < float(max_action) < np.inf):
         raise ValueError(f"max_action = {max_action!r}: must be a finite number > 0")
-    if buffer is None:
-        n_rows(dataset)  # an empty or missing dataset is named before anything else
-        mask = None
-        if algorithm == "bc_safe":
-            if kappa_episode is None:
-                raise ValueError("bc_safe: pass kappa_episode (per-episode cost budgets)")
-            mask = safe_trajectory_mask(dataset, kappa_episode)
-        buffer = ReplayBuffer(
-            dataset,
-            n_states=n_states,
-            n_actions=n_actions,
-            features=features,
-            mask=mask,
-            device=resolve_device(config.device),
-            max_action=max_action,
-        )
-    elif not buffer.discrete:
-        try:
-            check_action_range(buffer.act.cpu().numpy(), max_action)
-        except InvalidDatasetError as exc:
-            raise InvalidDatasetError(f"buffer: {exc}") from None
+    if stop is not None and not isinstance(stop, StoppingRule):
+        raise TypeError(f"stop: expected a StoppingRule, got {type(stop).__name__}")
+    buffer = _build_buffer(
+        config, dataset, algorithm, kappa_episode, buffer, n_states, n_actions, features,
+        max_action,
+    )  # fmt: skip
     if algorithm == "lexisafe" and buffer.n_costs != config.n_costs:
         raise InvalidDatasetError(
             f"costs: the dataset has {buffer.n_costs} cost column(s), LexiSafeConfig.kappa "
@@ -347,84 +474,72 @@ def train(
     )
     if check_kappa and algorithm == "lexisafe" and dataset is not None:
         check_kappa_on_data(config, dataset, buffer)
-    if (algorithm == "lexisafe" and config.cost_estimate == "policy") or algorithm == "coptidice":
-        if initial_states is None and dataset is not None:
-            starts = initial_observations(dataset, buffer, features)
-            if starts is None:
-                what = (
-                    "coptidice: its start-state term (1 - gamma) E_{s0}[nu(s0)]"
-                    if algorithm == "coptidice"
-                    else "cost_estimate='policy': the closed-loop estimate"
-                )
-                warnings.warn(
-                    f"{what} uses the batch states: the dataset is iid tabular data without "
-                    "initial_states (so this averages over d_D, not d0); pass "
-                    "initial_states (e.g. np.eye(S)) and initial_weights (d0)",
-                    stacklevel=2,
-                )
-            else:
-                initial_states, initial_weights = starts
-        if initial_states is not None:
-            trainer.set_initial_states(initial_states, initial_weights)
-    gen = sampling_generator(config.seed)
-    start = 0
-    last_good: str | None = None
-    if resume and checkpoint_path is not None and Path(checkpoint_path).exists():
-        ckpt = load_checkpoint(checkpoint_path)
-        same_baseline = ckpt.get("baseline_config") == (
-            None if baseline_config is None else asdict(baseline_config)
+    _set_start_states(
+        trainer, config, algorithm, dataset, buffer, features, initial_states, initial_weights
+    )
+    monitor = (
+        None
+        if stop is None
+        else ConvergenceMonitor(
+            stop, trainer, buffer, cmdp=stop_cmdp, features=features, max_action=max_action
         )
-        if ckpt["config"] != asdict(config) or ckpt["algorithm"] != algorithm or not same_baseline:
-            raise ValueError(f"{checkpoint_path}: written with another config or algorithm")
-        trainer.load_state_dict(ckpt["trainer"])
-        gen.set_state(ckpt["generator"])
-        start = int(ckpt["step"])
+    )
+    gen = sampling_generator(config.seed)
+    start, last_good = 0, None
+    if resume and checkpoint_path is not None and Path(checkpoint_path).exists():
+        start = _resume(checkpoint_path, trainer, gen, monitor, config, algorithm, baseline_config)
         last_good = str(checkpoint_path)
     result = TrainResult(trainer, buffer, [], start)
+
+    def checkpoint(done: int) -> None:
+        save_checkpoint(
+            checkpoint_path, trainer, gen, done, config, algorithm, baseline_config,
+            stop=None if monitor is None else monitor.state_dict(),
+        )  # fmt: skip
+
+    full = buffer.compressed(config.n_agents) if config.full_batch else None
     metrics_file = open(metrics_path, "a") if metrics_path is not None else None  # noqa: SIM115
-    t0 = time.perf_counter()
-    tty = progress and sys.stderr.isatty()
-    bar = tqdm(
-        total=steps, initial=start, desc=algorithm, disable=not tty, file=sys.stderr, leave=True
-    )
+    shown = _Progress(config, algorithm, steps, start, progress)
+    met = monitor is not None and monitor.met  # a resumed run that had already converged
     log.info("training %s for %d steps (from step %d)", algorithm, steps, start)
     try:
-        for step in range(start, steps):
-            batch = buffer.sample(config.batch_size, gen, config.n_agents)
+        for step in range(start, steps if not met else start):
+            batch = full or buffer.sample(config.batch_size, gen, config.n_agents)
             try:
                 info = trainer.update(batch)
             except NonFiniteLossError as err:
                 raise NonFiniteLossError(err.loss, step, err.value, last_good) from None
             done = step + 1
-            if done % log_every == 0 or done == steps:
+            if monitor is not None:
+                monitor.record(done, info)
+                met = monitor.due(done) and monitor.check(done)
+            if done % log_every == 0 or done == steps or met:
                 row = {"step": done, **info}
                 result.history.append(row)
                 if metrics_file is not None:
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
-                with np.errstate(invalid="ignore"):  # +inf and -inf thresholds: nan
-                    fields = progress_fields(info, np.mean(config.kappas, axis=0))
-                if tty:
-                    bar.set_postfix(fields, refresh=False)
-                elif progress:
-                    rate = (done - start) / max(time.perf_counter() - t0, 1e-9)
-                    bits = " ".join(f"{k}={v}" for k, v in fields.items())
-                    print(
-                        f"[{algorithm}] step {done}/{steps} ({rate:.0f} it/s) {bits}",
-                        file=sys.stderr,
-                        flush=True,
-                    )
+                shown.show(done, info)
             if checkpoint_path is not None and (
-                (checkpoint_every and done % checkpoint_every == 0) or done == steps
+                (checkpoint_every and done % checkpoint_every == 0) or done == steps or met
             ):
-                save_checkpoint(
-                    checkpoint_path, trainer, gen, done, config, algorithm, baseline_config
-                )
+                checkpoint(done)
                 last_good = str(checkpoint_path)
             result.steps = done
-            bar.update(1)
+            shown.bar.update(1)
+            if met:
+                break
+        if monitor is not None:  # the stop: the rule's verdict and the last changes measured
+            if not met and result.steps > 0 and not monitor.due(result.steps):
+                monitor.check(result.steps)  # the changes at the end of the budget
+            result.converged = bool(met)
+            result.changes = dict(monitor.changes)
+            summary = {"step": result.steps, "converged": result.converged, **result.changes}
+            log.info("stopping rule: %s", summary)
+            if metrics_file is not None:
+                metrics_file.write(json.dumps(summary) + "\n")
     finally:
-        bar.close()
+        shown.bar.close()
         if metrics_file is not None:
             metrics_file.close()
     return result

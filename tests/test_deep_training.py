@@ -133,6 +133,7 @@ def _device(cfg):
 # field configures, so a field that reaches nothing fails here.
 PROBES = {
     "batch_size": (16, _batch_probe),
+    "full_batch": (True, _batch_probe),
     "gamma": (0.5, lambda c: _run(c, 1).history[0]["q_loss"]),
     "beta_c": (3.0, _params_after),
     "beta_r": (3.0, _params_after),
@@ -374,7 +375,7 @@ def test_batched_agents_are_independent():
     for _ in range(3):
         b2 = buf.sample(32, g, 2)
         t2.update(b2)
-        t1.update(type(b2)(*(x[:1] for x in b2)))
+        t1.update(type(b2)(*(None if x is None else x[:1] for x in b2)))
     for p1, p2 in zip(t1.policy.parameters(), t2.policy.parameters(), strict=True):
         assert torch.allclose(p1, p2[:1], atol=1e-5)
     assert torch.allclose(t1.lam, t2.lam[:1], atol=1e-6)

@@ -311,7 +311,7 @@ def test_buffer_one_hot_float32_and_seeded_sampling():
     b1 = buf.sample(8, torch.Generator().manual_seed(5), n_agents=3)
     b2 = buf.sample(8, torch.Generator().manual_seed(5), n_agents=3)
     assert b1.obs.shape == (3, 8, 6) and b1.cost.shape == (3, 8, 2)
-    assert all(torch.equal(x, y) for x, y in zip(b1, b2, strict=True))
+    assert all(x is y is None or torch.equal(x, y) for x, y in zip(b1, b2, strict=True))
     b3 = buf.sample(8, torch.Generator().manual_seed(6), n_agents=3)
     assert not torch.equal(b1.act, b3.act)
     feats = np.arange(12, dtype=float).reshape(6, 2)
