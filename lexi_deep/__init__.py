@@ -1,6 +1,6 @@
 """lexi_deep: LexiSafe and its baselines in PyTorch."""
 
-from .buffer import Batch, ReplayBuffer, safe_trajectory_mask, trajectory_ids
+from .buffer import Batch, PopulationBuffer, ReplayBuffer, safe_trajectory_mask, trajectory_ids
 from .config import (
     ADVANTAGE_SOURCES,
     BETA_SCHEDULES,
@@ -99,6 +99,7 @@ __all__ = [
     "awr_loss",
     "batch_mean",
     "StoppingRule",
+    "PopulationBuffer",
     "ConvergenceMonitor",
     "awr_weight",
     "build_policy",

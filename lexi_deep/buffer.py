@@ -25,6 +25,7 @@ from lexi_tabular.errors import InvalidDatasetError
 __all__ = [
     "Batch",
     "ReplayBuffer",
+    "PopulationBuffer",
     "get_field",
     "n_rows",
     "check_action_range",
@@ -415,6 +416,59 @@ class ReplayBuffer:
     def n_distinct(self) -> int:
         """The number of distinct rows (the width of ``compressed()``)."""
         return int(self.compressed(1).rew.shape[-1])
+
+
+class PopulationBuffer(ReplayBuffer):
+    """Infinite data from a finite CMDP: every transition ``(s, a, s')`` with
+    ``P(s'|s, a) > 0``, weighted by its probability ``d^{pi_b}(s, a) P(s'|s, a)`` under the
+    iid law of ``lexi_tabular.sample_dataset(mode="iid")`` (``(s, a) ~ d^{pi_b}``).
+
+    ``compressed()`` is the exact population loss (a full batch of ``|D| = infinity``);
+    ``sample()`` draws minibatch rows iid from the population law. States are one-hot (or
+    ``features`` rows); discrete actions; costs in the model's order.
+
+    Args:
+        cmdp: a ``lexi_tabular.TabularCMDP`` with dense ``P`` (the rows are S A S at most).
+        pi_b: the behaviour policy ``(S, A)``.
+        features: an optional ``(S, d)`` feature table.
+        device: where the tensors live.
+    """
+
+    def __init__(
+        self, cmdp: Any, pi_b: Any, *, features: Any = None, device: str | torch.device = "cpu"
+    ):
+        from lexi_tabular.evaluation import occupancy
+
+        P = np.asarray(cmdp.P, np.float64)
+        d = occupancy(cmdp, pi_b)
+        w = d[:, :, None] * P  # (S, A, S')
+        s, a, s2 = np.nonzero(w > 0)
+        table = (
+            np.eye(cmdp.S, dtype=np.float32)
+            if features is None
+            else np.asarray(features, np.float32)
+        )
+        self.n_states, self.discrete, self.action_dim = int(cmdp.S), True, int(cmdp.A)
+        self.obs = torch.as_tensor(table[s])
+        self.next_obs = torch.as_tensor(table[s2])
+        self.act = torch.as_tensor(a.astype(np.int64))
+        self.rew = torch.as_tensor(np.asarray(cmdp.r, np.float32)[s, a])
+        self.cost = torch.as_tensor(np.asarray(cmdp.c, np.float32)[:, s, a].T.reshape(len(s), -1))
+        self.not_done = torch.ones(len(s))
+        self.obs_dim, self.n_costs = self.obs.shape[1], self.cost.shape[1]
+        self.weight = torch.as_tensor(w[s, a, s2] / w[s, a, s2].sum(), dtype=torch.float32)
+        self.device = torch.device(device)
+        for name in ("obs", "next_obs", "act", "rew", "cost", "not_done", "weight"):
+            setattr(self, name, getattr(self, name).to(self.device))
+        self._compressed = (torch.arange(len(s), device=self.device), self.weight)
+
+    def sample(self, batch_size: int, generator: torch.Generator, n_agents: int = 1) -> Batch:
+        """Rows iid from the population law, an independent batch for each agent."""
+        idx = torch.multinomial(
+            self.weight.cpu().double().expand(n_agents, -1), batch_size, replacement=True,
+            generator=generator,
+        )  # fmt: skip
+        return self.take(idx.to(self.device))
 
 
 def initial_state_tensors(

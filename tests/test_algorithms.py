@@ -205,6 +205,34 @@ def test_lexisafe_with_unsafe_behaviour_reports_its_J_c_trajectory(model, behavi
         )
 
 
+def test_lexisafe_stopping_rule_meets_a_fixed_point_and_reports_the_drift(model, behaviour):
+    """With ``stop_tol`` the run ends at the first iteration whose policy and multipliers
+    moved less than the tolerance over the window: the closed loop (``policy_exact``) with a
+    feasible threshold settles; the paper's open-loop estimate with a threshold below it
+    drifts for ever (lambda grows by lambda_lr (C_hat - kappa) every iteration) and is not
+    converged at the budget; control: a zero tolerance is never met."""
+    J_b = evaluate(model, behaviour).J_c[0]
+    settled = lexisafe_tabular(
+        model, behaviour, [2.0 * J_b], n_iter=5000, lambda_lr=0.5,
+        cost_estimate="policy_exact", stop_tol=1e-8, stop_window=20,
+    )  # fmt: skip
+    assert settled.converged is True and settled.iterations < 5000
+    assert max(settled.changes.values()) <= 1e-8
+    assert len(settled.history["J_r"]) == settled.iterations
+    drift = lexisafe_tabular(
+        model, behaviour, [0.5 * J_b], n_iter=300, lambda_lr=0.5, stop_tol=1e-6, stop_window=20
+    )
+    assert drift.converged is False and drift.iterations == 300
+    assert drift.changes["lambda_change"] > 1e-6
+    never = lexisafe_tabular(
+        model, behaviour, [2.0 * J_b], n_iter=300, lambda_lr=0.5,
+        cost_estimate="policy_exact", stop_tol=0.0, stop_window=20,
+    )  # fmt: skip
+    assert never.iterations == 300 or max(never.changes.values()) == 0.0
+    plain = lexisafe_tabular(model, behaviour, [2.0 * J_b], n_iter=10)
+    assert plain.converged is None and plain.iterations == 10
+
+
 def test_lexisafe_gradient_steps_follow_the_schedule(model, behaviour):
     kw = dict(
         n_iter=300,

@@ -117,3 +117,34 @@ def test_cpq_with_continuous_actions_refuses_a_compressed_batch():
     cfg = dataclasses.replace(BASE, full_batch=True)
     with pytest.raises(ValueError, match="compressed"):
         train(cfg, CDATA, 1, algorithm="cpq", progress=False, baseline_config=CPQConfig())
+
+
+def test_the_population_buffer_is_the_limit_of_the_compressed_empirical_batch():
+    """Infinite data: the population batch's weights are ``d^{pi_b}(s, a) P(s'|s, a)``; a large
+    iid dataset's compressed batch approaches them, and its losses approach the population's
+    (control: the population of another behaviour policy is farther away)."""
+    from lexi_deep import PopulationBuffer
+    from lexi_tabular import garnet, sample_dataset, uniform_policy
+
+    m = garnet(4, 2, 2, K=1, gamma=0.8, rng=0).with_thresholds([9.0])
+    pib = uniform_policy(m)
+    pop = PopulationBuffer(m, pib)
+    b = pop.compressed(1)
+    torch.testing.assert_close(b.weight.sum(-1), torch.ones(1))
+    emp = ReplayBuffer(sample_dataset(m, pib, 200_000, mode="iid", rng=0))
+    other = np.full_like(pib, 0.05)
+    other[:, 0] = 0.95
+    far = PopulationBuffer(m, other)
+
+    def loss(buf):
+        cfg = dataclasses.replace(BASE, kappa=(9.0,))
+        t = _trainer("lexisafe", cfg, pop)
+        return t.update(buf.compressed(1))["q_loss"]
+
+    near, exact, wrong = loss(emp), loss(pop), loss(far)
+    assert abs(near - exact) < 0.02 * exact
+    assert abs(wrong - exact) > 5 * abs(near - exact)
+    # minibatch rows are drawn from the population law
+    g = torch.Generator().manual_seed(0)
+    rows = pop.sample(20_000, g, 1)
+    assert rows.rew.shape == (1, 20_000)

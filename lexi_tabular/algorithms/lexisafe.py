@@ -216,6 +216,11 @@ class LexiSafeResult:
             ``"lam"`` (T, K), ``"C_hat"`` (T, K), ``"C_tilde"`` (T, K), all exact on the
             evaluation model (``true_model``, else ``model``).
         critic_r, critics_c: the IQL critics used.  config: the settings.
+        iterations: the iterations run.  converged: with ``stop_tol``, whether the stopping
+            rule was met (the run then ended there); None without a rule.
+        changes: with ``stop_tol``, the last measured changes (``policy_change``: largest
+            ``|Delta pi(a|s)|``, ``lambda_change``: largest ``|Delta lambda_j| / max(1,
+            |lambda_j|)``, over the last ``stop_window`` iterations).
     """
 
     policy: np.ndarray
@@ -225,6 +230,9 @@ class LexiSafeResult:
     critic_r: IQLCritic
     critics_c: list[IQLCritic]
     config: dict[str, Any] = field(default_factory=dict)
+    iterations: int = 0
+    converged: bool | None = None
+    changes: dict[str, float] = field(default_factory=dict)
 
 
 def _check_kappa(
@@ -290,6 +298,13 @@ class TabularLexiSafeConfig:
     """Gradient step ``nu_r`` of the reward phase on tabular logits."""
     theta0: Any = "uniform"
     """Initial logits: ``"uniform"``, ``"behaviour"`` (``log pi_b``) or an ``(S, A)`` array."""
+    stop_tol: float | None = None
+    """Stopping rule (``lexi_deep.convergence``'s, on exact quantities): end at the first
+    iteration where, over the last ``stop_window`` iterations, the policy's probabilities and
+    every ``lambda_j`` (relative to ``max(1, |lambda_j|)``) moved by at most this; ``n_iter``
+    is then the budget. None: run ``n_iter`` iterations."""
+    stop_window: int = 100
+    """Iterations over which the stopping rule measures the changes."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.xi_reward < 1.0 and 0.0 < self.xi_cost < 1.0):
@@ -310,6 +325,10 @@ class TabularLexiSafeConfig:
             )
         if not (isinstance(self.n_iter, int) and self.n_iter >= 0):
             raise ValueError(f"n_iter = {self.n_iter!r}: must be an integer >= 0")
+        if self.stop_tol is not None and not (np.isfinite(self.stop_tol) and self.stop_tol >= 0):
+            raise ValueError(f"stop_tol = {self.stop_tol!r}: must be None or finite and >= 0")
+        if not (isinstance(self.stop_window, int) and self.stop_window >= 1):
+            raise ValueError(f"stop_window = {self.stop_window!r}: must be an integer >= 1")
 
 
 #: The keyword names ``lexisafe_tabular`` used before it took a ``TabularLexiSafeConfig``.
@@ -321,6 +340,36 @@ _RENAMED = {
     "lr_c": "actor_step_cost",
     "lr_r": "actor_step_reward",
 }
+
+
+class _IterationStop:
+    """The stopping rule of an exact iterative algorithm: ``met(t, pi, lam)`` after iteration
+    ``t``; the policy and the multipliers are compared with their values ``window``
+    iterations earlier and at every iteration since (their largest change)."""
+
+    def __init__(self, tol: float | None, window: int):
+        self.tol, self.window = tol, window
+        self.pi: np.ndarray | None = None  # ring buffers of the last window + 1 iterations
+        self.lam: np.ndarray | None = None
+        self.n = 0
+        self.converged: bool | None = None if tol is None else False
+        self.changes: dict[str, float] = {}
+
+    def met(self, t: int, pi: np.ndarray, lam: np.ndarray) -> bool:
+        if self.tol is None:
+            return False
+        if self.pi is None:
+            self.pi = np.empty((self.window + 1, *pi.shape))
+            self.lam = np.empty((self.window + 1, *lam.shape))
+        i = self.n % (self.window + 1)
+        self.pi[i], self.lam[i] = pi, lam
+        self.n += 1
+        k = min(self.n, self.window + 1)
+        dpi = float(np.max(np.abs(self.pi[:k] - pi)))
+        dlam = float(np.max(np.abs(self.lam[:k] - lam) / np.maximum(1.0, np.abs(lam)), initial=0.0))
+        self.changes = {"policy_change": dpi, "lambda_change": dlam}
+        self.converged = self.n > self.window and max(dpi, dlam) <= self.tol
+        return self.converged
 
 
 def _config(config: TabularLexiSafeConfig | None, overrides: dict[str, Any]):
@@ -449,6 +498,7 @@ def lexisafe_tabular(
 
     hist: dict[str, list] = {k: [] for k in ("J_r", "J_c", "lam", "C_hat", "C_tilde")}
     J_tilde = None
+    stop = _IterationStop(cfg.stop_tol, cfg.stop_window)
     for _t in range(n_iter):
         C_hat = c_hat(theta)
         if algorithm == "SC":
@@ -468,6 +518,8 @@ def lexisafe_tabular(
         hist["lam"].append(lam.copy())
         hist["C_hat"].append(C_hat)
         hist["C_tilde"].append(np.asarray(C_tilde).copy())
+        if stop.met(_t + 1, softmax(theta), lam):
+            break
     history = {k: np.array(v) for k, v in hist.items()}
     config = {**asdict(replace(cfg, algorithm=algorithm)), "kappa": kappa.tolist()}
     return LexiSafeResult(
@@ -478,4 +530,7 @@ def lexisafe_tabular(
         critic_r=critic_r,
         critics_c=critics_c,
         config=config,
+        iterations=len(hist["J_r"]),
+        converged=stop.converged,
+        changes=dict(stop.changes),
     )

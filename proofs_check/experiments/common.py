@@ -470,6 +470,7 @@ _ARTEFACTS = (
     ("figure3", "figure3.json", ["figure3.png", "figure3.json"]),
     ("figure4", "figure4.json", ["figure4.png", "figure4.json"]),
     ("table", "table.json", ["table.md", "table.csv", "table.json"]),
+    ("iteration_curve", "iteration_curve.json", ["iteration_curve.png", "iteration_curve.json"]),
 )
 
 

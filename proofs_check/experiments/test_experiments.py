@@ -136,3 +136,28 @@ def test_thresholds_are_feasible_and_bind():
 def test_full_run(module, tmp_path):
     """The full artefact at the profile's size (``ci`` or ``thorough``)."""
     assert module.main(["--size", profile_name(), "--out", str(tmp_path)]) == 0
+
+
+def test_iteration_curve_smoke_run_and_its_answer(tmp_path):
+    """The printed recipe's curve over its iteration count at infinite data (size smoke):
+    both learners' curves are written, the multiplier's step per iteration is the constant
+    open-loop one, and the answer is computed; control: a curve that reaches 0 in both
+    quantities at some count answers 'both within'."""
+    from proofs_check.experiments import iteration_curve as ic
+
+    assert ic.main(["--size", "smoke", "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "iteration_curve.json").read_text())
+    assert (tmp_path / "iteration_curve.png").stat().st_size > 0
+    assert [r["K"] for r in res["runs"]] == [1, 2]
+    for r in res["runs"]:
+        for who in ("tabular", "deep"):
+            c = r[who]
+            assert len(c["t"]) == len(c["violation"]) == len(c["subopt"]) > 3
+            assert set(c["summary"]) >= {"min_both_over_scale", "both_within", "at_iteration"}
+        lam = np.asarray(r["tabular"]["lam"])
+        assert np.all(np.diff(lam, axis=0) >= 0)  # C_hat does not depend on the policy
+    t = np.array([1, 10, 100])
+    good = dict(violation=np.array([1.0, 0.0, 0.5]), subopt=np.array([1.0, 0.0, 0.2]))
+    bad = dict(violation=np.array([1.0, 0.0, 0.5]), subopt=np.array([0.0, 0.5, 0.2]))
+    assert ic._summary(good, t, 1.0)["both_within"] is True
+    assert ic._summary(bad, t, 1.0)["both_within"] is False
