@@ -10,6 +10,8 @@ One module per job:
 - ``files``: the ``.npz`` and HDF5 containers ``OfflineDataset.save`` / ``load`` use.
 - ``dsrl``: ``load_dsrl`` / ``DSRLDataset``, DSRL's own files (continuous observations, no
   tabular header), validated, for ``lexi_deep``.
+- ``layout``: ``dataset_layout`` / ``load_dataset_file``, a file read by the loader its
+  layout names (tabular or DSRL), never by the other.
 - ``empirical``: ``EmpiricalModel``, the maximum-likelihood model of a dataset.
 """
 
@@ -24,6 +26,7 @@ from .dataset import DSRL_KEYS as DSRL_KEYS  # importable here, outside __all__,
 from .dataset import REQUIRED_KEYS, OfflineDataset, concatenate
 from .dsrl import DSRLDataset, load_dsrl
 from .empirical import EmpiricalModel, dataset_state_model
+from .layout import LAYOUTS, dataset_layout, load_dataset_file
 from .sampling import sample_dataset
 
 __all__ = [
@@ -40,4 +43,7 @@ __all__ = [
     "DSRLDataset",
     "load_dsrl",
     "dataset_state_model",
+    "LAYOUTS",
+    "dataset_layout",
+    "load_dataset_file",
 ]

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InvalidDatasetError
 
-__all__ = ["SUFFIXES", "write_arrays", "read_arrays", "read_file_arrays"]
+__all__ = ["SUFFIXES", "write_arrays", "read_arrays", "read_file_arrays", "file_keys"]
 
 #: The file suffixes understood, by format.
 SUFFIXES = {"npz": (".npz",), "hdf5": (".h5", ".hdf5")}
@@ -122,6 +122,46 @@ def read_file_arrays(
                 return _h5_datasets(f, nested), {k: f.attrs[k] for k in f.attrs.keys()}
         except InvalidDatasetError:
             raise
+        except _READ_ERRORS as exc:
+            raise _unreadable(path, "HDF5", exc) from exc
+    raise InvalidDatasetError(f"{path}: expected a .npz, .h5 or .hdf5 suffix")
+
+
+def file_keys(path: str | Path) -> tuple[set[str], bool]:
+    """``(keys, has_header)`` of a ``.npz`` or HDF5 file without reading its arrays: the
+    array names (HDF5: inside groups too, ``"group/name"``) and whether it carries the JSON
+    header ``write_arrays`` writes (the ``.npz`` entry ``__header__``, the HDF5 attribute
+    ``header``).
+
+    Raises:
+        InvalidDatasetError: as :func:`read_file_arrays`.
+    """
+    path = Path(path)
+    if path.suffix in SUFFIXES["npz"]:
+        try:
+            with open(path, "rb") as fh:
+                f = np.load(fh, allow_pickle=False)
+                if not hasattr(f, "files"):
+                    raise InvalidDatasetError(f"{path}: a single .npy array, not an .npz archive")
+                with f:
+                    keys = set(f.files)
+        except InvalidDatasetError:
+            raise
+        except _READ_ERRORS as exc:
+            raise _unreadable(path, "an .npz archive", exc) from exc
+        return keys - {"__header__"}, "__header__" in keys
+    if path.suffix in SUFFIXES["hdf5"]:
+        import h5py
+
+        try:
+            with h5py.File(path, "r") as f:
+                names: list[str] = []
+                f.visititems(
+                    lambda name, item: (
+                        names.append(name) if isinstance(item, h5py.Dataset) else None
+                    )
+                )
+                return set(names), "header" in f.attrs
         except _READ_ERRORS as exc:
             raise _unreadable(path, "HDF5", exc) from exc
     raise InvalidDatasetError(f"{path}: expected a .npz, .h5 or .hdf5 suffix")

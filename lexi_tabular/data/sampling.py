@@ -96,6 +96,10 @@ def sample_dataset(
             (default ``max(1, round(n (1 - gamma)))``, the expected number of episode starts
             in ``n`` transitions of geometric-length trajectories).
 
+    The metadata records the mode, the seed and the generator's state, the model's
+    ``generator`` info, its ``gamma`` and, when every threshold is finite, its ``kappa``
+    (``lexisafe train`` takes both from there unless given).
+
     Vectorised: the iid mode draws all ``n`` transitions at once, the trajectory mode one
     step of every parallel episode at once.
     """
@@ -118,6 +122,8 @@ def sample_dataset(
         "generator": jsonable(dict(cmdp.info)),
         "gamma": cmdp.gamma,
     }
+    if cmdp.K and np.isfinite(cmdp.kappa).all():
+        meta["kappa"] = cmdp.kappa.tolist()
     initial_states = None
     if mode == "iid":
         d = occupancy(cmdp, pi_b).reshape(-1)
