@@ -23,7 +23,15 @@ output alone goes to stdout.
 
 Exit codes: 0 when every verdict equals its recorded one (or the command succeeded), 1 when
 a verdict differs, 2 for bad input (a missing or malformed file, an unknown claim, a bad
-option), with a one-line message on stderr.
+option), with a one-line message on stderr; 141 (128 + SIGPIPE), quietly, when stdout's
+reader closes the pipe (``lexisafe solve --json | head``).
+
+Datasets are read by the loader their layout names (``lexi_tabular.load_dataset_file``:
+integer ``states`` / ``next_states`` -> ``OfflineDataset.load``, else ``load_dsrl``; ``train
+--layout`` names it instead), never by the other one after a failure. ``train`` takes gamma
+and kappa from the dataset's metadata unless given (warning when both are given and differ);
+``evaluate`` prints the checkpoint's gamma and kappa beside the model's and warns when they
+differ.
 """
 
 from __future__ import annotations
@@ -124,25 +132,33 @@ def _config_from(args: argparse.Namespace, overrides: dict[str, Any]):
 
 
 # ---------------------------------------------------------------------------- files
-def load_dataset(path: str) -> Any:
-    """An offline dataset from ``path``: a tabular ``OfflineDataset`` (``.npz`` / ``.h5`` with
-    the tabular header) or a DSRL-layout file (``lexi_tabular.load_dsrl``)."""
-    import lexi_tabular
-    from lexi_tabular import InvalidDatasetError, OfflineDataset
+def load_dataset(
+    path: str, layout: str | None = None, *, option: str = "--dataset", tabular: bool = False
+) -> Any:
+    """An offline dataset from ``path``, read by the loader its layout names
+    (``lexi_tabular.load_dataset_file``): a tabular ``OfflineDataset`` (integer ``states`` /
+    ``next_states``, the tabular header) or a DSRL-layout ``DSRLDataset``; ``layout``
+    (``--layout``) names it instead. A file that fails its layout's validation is an error
+    naming the row and the rule, never read again by the other loader. ``tabular``: the
+    command needs integer states, so a DSRL-layout file is an error. ``option`` names the
+    option in messages."""
+    from lexi_tabular import InvalidDatasetError, dataset_layout, load_dataset_file
 
     p = Path(path)
     if not p.exists():
-        raise UsageError(f"--dataset {path}: no such file")
+        raise UsageError(f"{option} {path}: no such file")
     try:
-        return OfflineDataset.load(p)
+        found = dataset_layout(p)
+        if tabular and (layout or found) != "tabular":
+            raise UsageError(
+                f"{option} {path}: a DSRL-layout file (no integer states/next_states): "
+                f"{option} needs a tabular dataset (OfflineDataset.save)"
+            )
+        D = load_dataset_file(p, layout or found)
     except InvalidDatasetError as exc:
-        load_dsrl = getattr(lexi_tabular, "load_dsrl", None)
-        if load_dsrl is None:
-            raise UsageError(f"--dataset {path}: {exc}") from None
-        try:
-            return load_dsrl(p)
-        except InvalidDatasetError as exc2:
-            raise UsageError(f"--dataset {path}: {exc2}") from None
+        named = "" if layout in (None, found) else f" (--layout {layout}; its keys name {found})"
+        raise UsageError(f"{option} {path}{named}: {exc}") from None
+    return D
 
 
 def _load_cmdp(path: str):
@@ -240,9 +256,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     kappa = None if args.kappa is None else np.asarray(args.kappa, dtype=np.float64)
     restrict = None
     if args.support_of is not None:
-        D = load_dataset(args.support_of)
-        if not hasattr(D, "empirical_model"):
-            raise UsageError("--support-of: needs a tabular dataset (integer states)")
+        D = load_dataset(args.support_of, option="--support-of", tabular=True)
         restrict = Support(counts=D.empirical_model().counts)
     try:
         res = solve_lexicographic(
@@ -297,33 +311,182 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset_model(D: Any, path: str) -> tuple[float | None, tuple[float, ...] | None]:
+    """``(gamma, kappa)`` recorded in a dataset's metadata (``sample_dataset`` writes both; a
+    DSRL file's ``metadata`` entry may hold them), ``None`` where absent."""
+    meta = getattr(D, "metadata", None) or {}
+    sources = [meta, meta.get("file_metadata")]
+    found: dict[str, Any] = {}
+    for src in sources:
+        if isinstance(src, dict):
+            for key in ("gamma", "kappa"):
+                if key not in found and src.get(key) is not None:
+                    found[key] = src[key]
+    gamma = kappa = None
+    try:
+        if "gamma" in found:
+            gamma = float(found["gamma"])
+        if "kappa" in found:
+            k = found["kappa"]
+            kappa = tuple(float(x) for x in (k if isinstance(k, (list, tuple)) else [k]))
+    except (TypeError, ValueError):
+        raise UsageError(
+            f"--dataset {path}: its metadata's gamma / kappa ({found}) are not numbers; "
+            "pass --gamma and --kappa"
+        ) from None
+    return gamma, kappa
+
+
+def _differ(a: Any, b: Any) -> bool:
+    import numpy as np
+
+    a, b = np.atleast_1d(np.asarray(a, float)), np.atleast_1d(np.asarray(b, float))
+    return a.shape != b.shape or not np.allclose(a, b, rtol=1e-12, atol=0.0)
+
+
+def _fmt(x: Any) -> str:
+    """A gamma or a kappa in a message: ``0.9``, ``[4.5, 2]``."""
+    if isinstance(x, (list, tuple)):
+        return "[" + ", ".join(f"{float(v):g}" for v in x) + "]"
+    return f"{float(x):g}"
+
+
+def _check_default_kappa(cfg: Any, D: Any, buffer: Any, source: str) -> None:
+    """A kappa the user did not give (``source`` says where it came from) that cannot be
+    met on the data is an error naming each cost's least achievable value
+    (``lexi_deep.training.check_kappa_on_data``, which solves for them exactly)."""
+    import warnings
+
+    from lexi_deep.training import check_kappa_on_data
+    from lexi_tabular import InfeasibleThresholdWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InfeasibleThresholdWarning)
+        bad = check_kappa_on_data(cfg, D, buffer)
+    if not bad:
+        return
+    least = "; ".join(f"cost {j}: kappa = {k:g} < least achievable {lo:.6g}" for j, k, lo in bad)
+    raise UsageError(
+        f"kappa = {_fmt(cfg.kappa)} ({source}) cannot be met on the data: {least} "
+        f"(kappa thresholds C_hat_j = E_{{s~D}}[V^c_j(s)] at gamma = {cfg.gamma:g}, least "
+        "over the policies in the data's support); pass --kappa at or above it, or --relax "
+        "to train with this kappa anyway"
+    )
+
+
+def _bc_safe_episodes(D: Any, kappa_episode: tuple[float, ...]) -> None:
+    """``bc_safe`` keeps the episodes whose cost sums are within ``kappa_episode``: an error
+    in the user's terms where none is kept (iid data has no episodes), a warning where the
+    data is iid (its "episodes" are the runs between terminal rows)."""
+    import numpy as np
+
+    from lexi_deep import safe_trajectory_mask, trajectory_ids
+    from lexi_tabular import InvalidDatasetError
+
+    meta = getattr(D, "metadata", None) or {}
+    iid = isinstance(meta, dict) and meta.get("mode") == "iid"
+    try:
+        keep = safe_trajectory_mask(D, kappa_episode)
+    except (InvalidDatasetError, ValueError) as exc:
+        raise UsageError(f"--algo bc_safe: {exc}") from None
+    iid_words = (
+        "the dataset is iid (its metadata's mode), and iid data has no episodes: its rows "
+        "are independent draws, so bc_safe's episode filter only sees the runs between "
+        "terminal rows"
+    )
+    if keep.any():
+        if iid:
+            log.warning("--algo bc_safe: %s", iid_words)
+        return
+    ids = trajectory_ids(np.asarray(D.terminals, bool), np.asarray(D.timeouts, bool))
+    costs = np.asarray(D.costs, float).reshape(len(ids), -1)
+    totals = np.zeros((int(ids.max()) + 1, costs.shape[1]))
+    np.add.at(totals, ids, costs)
+    least = _fmt(tuple(totals.min(axis=0)))
+    what = f"kappa_episode = {_fmt(kappa_episode)}"
+    if iid:
+        raise UsageError(
+            f"--algo bc_safe: {iid_words}, and no run's cost sum is within {what} (the "
+            f"least of {len(totals)}: {least}); use a trajectory dataset "
+            "(sample_dataset(mode='trajectories')) or pass --kappa-episode"
+        )
+    raise UsageError(
+        f"--algo bc_safe: no episode's cost sum is within {what}: the least of the "
+        f"{len(totals)} episodes' sums is {least}; pass a larger --kappa-episode"
+    )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    from lexi_deep import ALGORITHMS, train
+    import numpy as np
+
+    from lexi_deep import ALGORITHMS, ReplayBuffer, resolve_device, train
+    from lexi_tabular import InvalidDatasetError
 
     if args.algo not in ALGORITHMS:
         raise UsageError(f"--algo {args.algo!r}: expected one of {ALGORITHMS}")
-    D = load_dataset(args.dataset)
+    D = load_dataset(args.dataset, args.layout)
+    meta_gamma, meta_kappa = _dataset_model(D, args.dataset)
     overrides: dict[str, Any] = {}
-    costs = getattr(D, "costs", None)
-    if costs is None and isinstance(D, dict):
-        costs = D.get("costs")
-    if costs is not None and args.cfg_kappa is None:
-        import numpy as np
-
-        K = 1 if np.ndim(costs) == 1 else np.shape(costs)[1]
-        overrides["kappa"] = (1.0,) * K
-        log.warning("no --kappa given: every cost's threshold is 1.0 (%d costs)", K)
+    taken = []  # what came from the dataset's metadata, for the last line
+    if meta_gamma is not None:
+        if args.cfg_gamma is None:
+            overrides["gamma"] = meta_gamma
+            taken.append(f"gamma = {_fmt(meta_gamma)}")
+        elif _differ(args.cfg_gamma, meta_gamma):
+            log.warning(
+                "--gamma %s differs from the dataset's gamma %s (its metadata): training "
+                "with --gamma %s",
+                _fmt(args.cfg_gamma),
+                _fmt(meta_gamma),
+                _fmt(args.cfg_gamma),
+            )
+    K = 1 if np.ndim(D.costs) == 1 else int(np.shape(D.costs)[1])
+    kappa_source = None  # where a kappa not given on the command line came from
+    if args.cfg_kappa is None:
+        if meta_kappa is not None:
+            if len(meta_kappa) != K:
+                raise UsageError(
+                    f"--dataset {args.dataset}: its metadata's kappa {_fmt(meta_kappa)} has "
+                    f"{len(meta_kappa)} threshold(s) for {K} cost column(s); pass --kappa"
+                )
+            overrides["kappa"] = meta_kappa
+            taken.append(f"kappa = {_fmt(meta_kappa)}")
+            kappa_source = "from the dataset's metadata"
+        else:
+            overrides["kappa"] = (1.0,) * K
+            kappa_source = "the default: no --kappa given, none in the dataset's metadata"
+            log.warning(
+                "no --kappa given and none in the dataset's metadata: every cost's threshold "
+                "is 1.0 (%d costs)",
+                K,
+            )
+    elif meta_kappa is not None and _differ(args.cfg_kappa, meta_kappa):
+        log.warning(
+            "--kappa %s differs from the dataset's kappa %s (its metadata): training with "
+            "--kappa %s",
+            _fmt(args.cfg_kappa),
+            _fmt(meta_kappa),
+            _fmt(args.cfg_kappa),
+        )
     cfg = _config_from(args, overrides)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
     kw: dict[str, Any] = {}
     if args.algo == "weighted_iql":
         kw["cost_weights"] = tuple(args.cost_weights or (1.0,) * cfg.n_costs)
     if args.algo == "bc_safe":
         kw["kappa_episode"] = tuple(args.kappa_episode or cfg.kappa)
-    from lexi_tabular import InvalidDatasetError
-
+        _bc_safe_episodes(D, kw["kappa_episode"])
+    if args.algo == "lexisafe" and kappa_source is not None and not args.relax:
+        try:
+            kw["buffer"] = ReplayBuffer(
+                D, device=resolve_device(cfg.device), max_action=args.max_action
+            )
+        except (InvalidDatasetError, ValueError) as exc:
+            raise UsageError(f"--dataset {args.dataset}: {exc}") from None
+        _check_default_kappa(cfg, D, kw["buffer"], kappa_source)
+        kw["check_kappa"] = False  # checked just now
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
     try:
         run = train(
             cfg,
@@ -343,38 +506,96 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     last = run.history[-1] if run.history else {}
     (out / "summary.json").write_text(json.dumps({"steps": run.steps, "last": last}, indent=1))
-    print(f"trained {args.algo} for {run.steps} steps; checkpoint, metrics and config in {out}")
+    from_meta = f" ({' and '.join(taken)} from the dataset's metadata)" if taken else ""
+    print(
+        f"trained {args.algo} for {run.steps} steps{from_meta}; checkpoint, metrics and "
+        f"config in {out}"
+    )
     return 0
+
+
+def _load_checkpoint(path: str) -> dict[str, Any]:
+    """``lexi_deep.load_checkpoint(path)``, with a file that is not a checkpoint at all
+    (``torch.save`` writes a zip archive holding ``data.pkl``: a text file, an ``.npz`` model
+    or a dataset is not one) named as such before torch tries to unpickle it."""
+    import zipfile
+
+    from lexi_deep import InvalidCheckpointError, load_checkpoint
+
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"--checkpoint {path}: no such checkpoint file")
+    try:
+        with zipfile.ZipFile(p) as z:
+            torch_archive = any(n.endswith("data.pkl") for n in z.namelist())
+    except (zipfile.BadZipFile, OSError):
+        torch_archive = False
+    if not torch_archive:
+        raise UsageError(
+            f"--checkpoint {path}: not a checkpoint (not a torch archive); pass the "
+            "DIR/checkpoint.pt that `lexisafe train --out DIR` writes"
+        )
+    try:
+        return load_checkpoint(p)
+    except InvalidCheckpointError as exc:
+        raise UsageError(f"--checkpoint {exc}") from None
+
+
+def _policy_shape(state: dict[str, Any]) -> str:
+    """What a policy's state dict maps to what, in words: its input width (the layers'
+    weights are ``(agents, in, out)``) and its actions (a Gaussian policy has ``log_std``)."""
+    layers = sorted(
+        (k for k in state if k.startswith("net.layers.") and k.endswith(".weight")),
+        key=lambda k: int(k.split(".")[2]) if k.split(".")[2].isdigit() else -1,
+    )
+    if not layers:
+        return "an unknown network"
+    width, out = state[layers[0]].shape[-2], state[layers[-1]].shape[-1]
+    acts = f"continuous actions of dimension {out}" if "log_std" in state else f"{out} actions"
+    return f"observations of width {width} to {acts}"
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
-    from lexi_deep import (
-        InvalidCheckpointError,
-        LexiSafeConfig,
-        build_policy,
-        compare_to_optimum,
-        load_checkpoint,
-    )
+    from lexi_deep import LexiSafeConfig, build_policy, compare_to_optimum
 
     m = _load_cmdp(args.cmdp)
+    ck = _load_checkpoint(args.checkpoint)
     try:
-        ck = load_checkpoint(args.checkpoint)
-    except InvalidCheckpointError as exc:
-        raise UsageError(str(exc)) from None
-    cfg = LexiSafeConfig(**{**ck["config"], "device": "cpu"})
+        cfg = LexiSafeConfig(**{**ck["config"], "device": "cpu"})
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"--checkpoint {args.checkpoint}: its config: {exc}") from None
+    state = ck["trainer"].get("policy") if isinstance(ck["trainer"], dict) else None
+    if not isinstance(state, dict):
+        raise UsageError(
+            f"--checkpoint {args.checkpoint}: holds no policy (algorithm {ck['algorithm']!r})"
+        )
     policy = build_policy(cfg, m.S, m.A, True, torch.Generator())
     try:
-        policy.load_state_dict(ck["trainer"]["policy"])
-    except RuntimeError as exc:
+        policy.load_state_dict(state)
+    except RuntimeError:
         raise UsageError(
-            f"--checkpoint: its policy does not fit a categorical policy on this model's "
-            f"{m.S} one-hot states and {m.A} actions ({str(exc).splitlines()[0]})"
+            f"--checkpoint {args.checkpoint}: its policy ({ck['algorithm']}) maps "
+            f"{_policy_shape(state)}; the model --cmdp {args.cmdp} has {m.S} one-hot states "
+            f"and {m.A} actions: evaluate needs a run on a tabular dataset of this model"
         ) from None
+    trained = {"gamma": cfg.gamma, "kappa": list(cfg.kappa)}
+    model = {"gamma": m.gamma, "kappa": m.kappa.tolist()}
+    if cfg.per_agent:
+        trained.update(agent_gamma=cfg.agent_gamma, agent_kappa=cfg.agent_kappa)
+    if _differ(cfg.gamma, m.gamma) or _differ(cfg.kappa, m.kappa):
+        log.warning(
+            "the checkpoint was trained with gamma = %s, kappa = %s; the model has gamma = "
+            "%s, kappa = %s: the returns below are the model's",
+            _fmt(cfg.gamma),
+            _fmt(tuple(cfg.kappa)),
+            _fmt(m.gamma),
+            _fmt(tuple(m.kappa)),
+        )
     pi_b = None
     if args.behaviour_of is not None:
-        D = load_dataset(args.behaviour_of)
+        D = load_dataset(args.behaviour_of, option="--behaviour-of", tabular=True)
         pi_b = D.empirical_model().pi_b_hat
     cmp = compare_to_optimum(policy, m, pi_b=pi_b)
     if args.json:
@@ -385,6 +606,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                     "J_c": cmp.J_c,
                     "kappa": cmp.kappa,
                     "violation": cmp.violation,
+                    "model": model,
+                    "trained": trained,
                     "references": [
                         {"name": r.name, "J_r": r.J_r, "J_c": r.J_c, "reward_gap": r.reward_gap}
                         for r in cmp.references
@@ -395,6 +618,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )
         )
     else:
+        print(
+            f"model: gamma = {_fmt(m.gamma)}, kappa = {_fmt(tuple(m.kappa))}; trained with "
+            f"gamma = {_fmt(cfg.gamma)}, kappa = {_fmt(tuple(cfg.kappa))} ({ck['algorithm']}, "
+            f"{ck['step']} steps)"
+        )
         print(cmp.summary())
     return 0
 
@@ -449,6 +677,26 @@ def _add_results_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+#: One line per algorithm of ``lexi_deep.ALGORITHMS``, for ``lexisafe train --help``.
+ALGORITHM_HELP = {
+    "lexisafe": "LexiSafe (Algorithms 1, 2): costs in priority order, then reward",
+    "iql": "IQL on the reward alone (the costs ignored)",
+    "weighted_iql": "IQL on r - sum_j w_j c_j (--cost-weights, default all 1)",
+    "bc_all": "behaviour cloning on all the data",
+    "bc_safe": "behaviour cloning on the episodes within --kappa-episode",
+    "coptidice": "COptiDICE (Lee et al. 2022): constrained distribution correction",
+    "cpq": "CPQ (Xu et al. 2022): constraints-penalised Q-learning",
+}
+
+
+def _algorithms_epilog() -> str:
+    from lexi_deep import ALGORITHMS
+
+    width = max(len(a) for a in ALGORITHMS)
+    lines = [f"  {a:{width}s}  {ALGORITHM_HELP.get(a, '')}" for a in ALGORITHMS]
+    return "algorithms (--algo NAME):\n" + "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lexisafe",
@@ -498,10 +746,32 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_solve)
 
-    t = sub.add_parser("train", help="train LexiSafe or a baseline on an offline dataset")
-    t.add_argument("--dataset", required=True, metavar="FILE", help=".npz / .h5 (tabular or DSRL)")
+    t = sub.add_parser(
+        "train",
+        help="train LexiSafe or a baseline on an offline dataset",
+        description="Train LexiSafe or a baseline on an offline dataset. gamma and kappa\n"
+        "default to the dataset's metadata (sample_dataset records both), else to\n"
+        "the paper's gamma and kappa = 1 per cost.",
+        epilog=_algorithms_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     t.add_argument(
-        "--algo", default="lexisafe", help="one of lexi_deep.ALGORITHMS (default lexisafe)"
+        "--dataset",
+        required=True,
+        metavar="FILE",
+        help=".npz / .h5, read by the loader its layout names (integer states/next_states: "
+        "tabular; else DSRL)",
+    )
+    t.add_argument(
+        "--layout",
+        choices=["tabular", "dsrl"],
+        help="read --dataset as this layout instead of the one its keys name",
+    )
+    t.add_argument(
+        "--algo",
+        default="lexisafe",
+        metavar="NAME",
+        help="the algorithm, one of those listed below (default lexisafe)",
     )
     t.add_argument("--steps", type=int, default=10_000, help="gradient steps in total")
     t.add_argument("--out", default="lexisafe-run", metavar="DIR", help="run directory")
@@ -511,6 +781,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--max-action", type=float, default=1.0, help="continuous action bound")
     t.add_argument("--cost-weights", type=float, nargs="+", help="weighted_iql's weights")
     t.add_argument("--kappa-episode", type=float, nargs="+", help="bc_safe's episode budgets")
+    t.add_argument(
+        "--relax",
+        action="store_true",
+        help="train even when a kappa not given on the command line (the dataset's, or the "
+        "default) cannot be met on the data: a warning instead of an error",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress")
     _add_config_options(t)
     t.set_defaults(func=cmd_train)
@@ -551,10 +827,32 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        return int(args.func(args))
+        rc = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return rc
     except UsageError as exc:
         print(f"lexisafe {args.cmd}: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return _quiet_broken_pipe()
+
+
+#: The exit status after stdout's reader went away (``lexisafe solve --json | head``): 128 +
+#: SIGPIPE, what a shell reports for a process that the signal ended.
+BROKEN_PIPE_EXIT = 141
+
+
+def _quiet_broken_pipe() -> int:
+    """Stdout's reader closed the pipe: point stdout at ``os.devnull`` so that the flush at
+    interpreter exit raises nothing either (the recipe of Python's ``signal`` docs), and
+    return ``BROKEN_PIPE_EXIT`` without a traceback."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # stdout is no file (an in-process caller)
+        pass
+    return BROKEN_PIPE_EXIT
 
 
 if __name__ == "__main__":
