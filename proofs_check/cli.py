@@ -147,6 +147,7 @@ def load_dataset(
     p = Path(path)
     if not p.exists():
         raise UsageError(f"{option} {path}: no such file")
+    found = None  # the layout the file's keys name, once they are read
     try:
         found = dataset_layout(p)
         if tabular and (layout or found) != "tabular":
@@ -156,8 +157,13 @@ def load_dataset(
             )
         D = load_dataset_file(p, layout or found)
     except InvalidDatasetError as exc:
-        named = "" if layout in (None, found) else f" (--layout {layout}; its keys name {found})"
-        raise UsageError(f"{option} {path}{named}: {exc}") from None
+        msg = str(exc).removeprefix(f"{p}: ")
+        named = (
+            f" (--layout {layout}; its keys name {found})"
+            if layout is not None and found not in (None, layout)
+            else ""
+        )
+        raise UsageError(f"{option} {path}{named}: {msg}") from None
     return D
 
 
@@ -562,6 +568,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     m = _load_cmdp(args.cmdp)
     ck = _load_checkpoint(args.checkpoint)
+    pi_b = None
+    if args.behaviour_of is not None:
+        D = load_dataset(args.behaviour_of, option="--behaviour-of", tabular=True)
+        pi_b = D.empirical_model().pi_b_hat
     try:
         cfg = LexiSafeConfig(**{**ck["config"], "device": "cpu"})
     except (TypeError, ValueError) as exc:
@@ -593,10 +603,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             _fmt(m.gamma),
             _fmt(tuple(m.kappa)),
         )
-    pi_b = None
-    if args.behaviour_of is not None:
-        D = load_dataset(args.behaviour_of, option="--behaviour-of", tabular=True)
-        pi_b = D.empirical_model().pi_b_hat
     cmp = compare_to_optimum(policy, m, pi_b=pi_b)
     if args.json:
         print(

@@ -131,6 +131,76 @@ def test_support_of_a_dsrl_file_is_named(files, tmp_path, capsys):
     assert "--support-of" in one_error_line(err) and "needs a tabular dataset" in err
 
 
+@pytest.fixture(scope="module")
+def trained(files, tmp_path_factory):
+    """A run of ``lexisafe train`` on the iid dataset, flags left to the metadata."""
+    out = tmp_path_factory.mktemp("trained")
+    assert main(["train", "--dataset", str(files / "iid.npz"), *FAST, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def broken(files, tmp_path_factory):
+    """Files a user may pass by mistake: truncated, text, other suffixes, a DSRL-layout file
+    without ``rewards``."""
+    d = tmp_path_factory.mktemp("broken")
+    (d / "truncated.npz").write_bytes((files / "iid.npz").read_bytes()[:300])
+    (d / "text.h5").write_text("hello\n")
+    (d / "d.csv").write_bytes((files / "iid.npz").read_bytes())
+    np.save(d / "arr.npy", np.zeros(3))
+    D = OfflineDataset.load(files / "iid.npz")
+    np.savez(d / "norewards.npz", **{k: getattr(D, k) for k in DSRL_KEYS if k != "rewards"})
+    return d
+
+
+#: ``(argv, words in the one error line)``: ``{f}`` is the good files' folder, ``{b}`` the
+#: broken ones', ``{r}`` a run trained on ``{f}/iid.npz``. Each exits 2 before training.
+BAD_INPUTS = [
+    (["train", "--dataset", "{b}/truncated.npz"], "truncated, corrupt or not an .npz"),
+    (["train", "--dataset", "{b}/text.h5"], "cannot be read as HDF5"),
+    (["train", "--dataset", "{b}/d.csv"], "expected a .npz, .h5 or .hdf5 suffix"),
+    (["train", "--dataset", "{b}/arr.npy"], "expected a .npz, .h5 or .hdf5 suffix"),
+    (["train", "--dataset", "{b}/norewards.npz"], "dsrl layout: rewards: missing"),
+    (["train", "--dataset", "{f}/iid.npz", "--kappa", "1", "2"], "give one kappa per cost"),
+    (["train", "--dataset", "{f}/iid.npz", "--steps", "-3"], "steps = -3"),
+    (["train", "--dataset", "{f}/iid.npz", "--batch-size", "0"], "batch_size = 0"),
+    (
+        ["train", "--dataset", "{f}/iid.npz", "--algo", "weighted_iql", "--cost-weights", "1", "2"],
+        "cost_weights",
+    ),
+    (
+        ["train", "--dataset", "{f}/traj.npz", "--algo", "bc_safe", "--kappa-episode", "1", "2"],
+        "one budget per cost",
+    ),
+    (["solve", "{f}/iid.npz"], "not written by save_cmdp"),
+    (["solve", "{f}/m.npz", "--kappa", "1", "2"], "kappa"),
+    (["solve", "{f}/m.npz", "--order", "3"], "cost index 3 does not exist"),
+    (["solve", "{f}/m.npz", "--support-of", "{b}/truncated.npz"], "--support-of"),
+    (["evaluate", "--checkpoint", "{b}/missing.pt", "--cmdp", "{f}/m.npz"], "no such"),
+    (["evaluate", "--checkpoint", "{f}/m.npz", "--cmdp", "{f}/m.npz"], "not a checkpoint"),
+    (
+        ["evaluate", "--checkpoint", "{r}/checkpoint.pt", "--cmdp", "{f}/m.npz"]
+        + ["--behaviour-of", "{b}/text.h5"],
+        "--behaviour-of",
+    ),
+    (["verdicts", "--claim", "no.such.claim"], "unknown claim"),
+]
+
+
+@pytest.mark.parametrize("argv, words", BAD_INPUTS, ids=[" ".join(a[1:]) for a, _ in BAD_INPUTS])
+def test_a_bad_input_exits_2_with_one_named_line(
+    files, broken, trained, tmp_path, capsys, argv, words
+):
+    argv = [a.format(f=files, b=broken, r=trained) for a in argv]
+    if argv[0] == "train":  # the case's own options last, so that they win
+        argv = ["train", *FAST, "--out", str(tmp_path / "run"), *argv[1:]]
+    rc, _, err = run(argv, capsys)
+    assert rc == 2
+    line = one_error_line(err)
+    assert words in line
+    assert "Traceback" not in err
+
+
 # ---------------------------------------------------------------------------- one model
 def test_train_then_evaluate_needs_no_flags_and_reports_one_model(files, tmp_path, capsys, caplog):
     """gamma and kappa come from the dataset's metadata; evaluate prints them beside the
@@ -227,12 +297,10 @@ def test_a_text_file_is_not_a_checkpoint(files, tmp_path, capsys, content):
     assert "not a checkpoint" in line and "Error" not in line
 
 
-def test_a_checkpoint_of_another_model_is_named(files, tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["train", "--dataset", str(files / "iid.npz"), *FAST, "--out", str(out)]) == 0
-    capsys.readouterr()
+def test_a_checkpoint_of_another_model_is_named(files, trained, capsys):
     rc, _, err = run(
-        ["evaluate", "--checkpoint", out / "checkpoint.pt", "--cmdp", files / "m5.npz"], capsys
+        ["evaluate", "--checkpoint", trained / "checkpoint.pt", "--cmdp", files / "m5.npz"],
+        capsys,
     )
     assert rc == 2
     line = one_error_line(err)
