@@ -434,17 +434,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     meta_gamma, meta_kappa = _dataset_model(D, args.dataset)
     overrides: dict[str, Any] = {}
     taken = []  # what came from the dataset's metadata, for the last line
+    notes = []  # warnings, logged once the inputs have passed their checks
     if meta_gamma is not None:
         if args.cfg_gamma is None:
             overrides["gamma"] = meta_gamma
             taken.append(f"gamma = {_fmt(meta_gamma)}")
         elif _differ(args.cfg_gamma, meta_gamma):
-            log.warning(
-                "--gamma %s differs from the dataset's gamma %s (its metadata): training "
-                "with --gamma %s",
-                _fmt(args.cfg_gamma),
-                _fmt(meta_gamma),
-                _fmt(args.cfg_gamma),
+            g = _fmt(args.cfg_gamma)
+            notes.append(
+                f"--gamma {g} differs from the dataset's gamma {_fmt(meta_gamma)} (its "
+                f"metadata): training with --gamma {g}"
             )
     K = 1 if np.ndim(D.costs) == 1 else int(np.shape(D.costs)[1])
     kappa_source = None  # where a kappa not given on the command line came from
@@ -461,18 +460,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         else:
             overrides["kappa"] = (1.0,) * K
             kappa_source = "the default: no --kappa given, none in the dataset's metadata"
-            log.warning(
+            notes.append(
                 "no --kappa given and none in the dataset's metadata: every cost's threshold "
-                "is 1.0 (%d costs)",
-                K,
+                f"is 1.0 ({K} costs)"
             )
     elif meta_kappa is not None and _differ(args.cfg_kappa, meta_kappa):
-        log.warning(
-            "--kappa %s differs from the dataset's kappa %s (its metadata): training with "
-            "--kappa %s",
-            _fmt(args.cfg_kappa),
-            _fmt(meta_kappa),
-            _fmt(args.cfg_kappa),
+        k = _fmt(args.cfg_kappa)
+        notes.append(
+            f"--kappa {k} differs from the dataset's kappa {_fmt(meta_kappa)} (its metadata): "
+            f"training with --kappa {k}"
         )
     cfg = _config_from(args, overrides)
     kw: dict[str, Any] = {}
@@ -490,6 +486,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise UsageError(f"--dataset {args.dataset}: {exc}") from None
         _check_default_kappa(cfg, D, kw["buffer"], kappa_source)
         kw["check_kappa"] = False  # checked just now
+    for note in notes:
+        log.warning("%s", note)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
