@@ -49,12 +49,14 @@ from .rates.fitting import (
     Fit,
     draw_fit,
     fit_from_dict,
+    has_points,
+    left_out_text,
     save_figure,
     shared_legend,
 )
 from .search import TOL
 
-__all__ = ["write_report", "headline_figure", "MAX_INLINE"]
+__all__ = ["write_report", "headline_figure", "figure_fits", "MAX_INLINE"]
 
 #: Arrays with at most this many entries are shown in a counterexample's table.
 MAX_INLINE = 12
@@ -173,37 +175,71 @@ def draw_exponents(ax: Any, fits: Sequence[Fit]) -> None:
     ax.grid(axis="x", alpha=0.3)
 
 
-def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Path | None:
-    """The headline figure of a rate row: the exponent summary of its headline components
-    on top, their log-log panels below (``fitting.draw_fit``: seed means with clipped error
-    bars, the fit with its CI band, the claimed slope, the bound with constant 1)."""
-    comps = _components(evidence, _role_for(row))
-    if not comps:
-        return None
-    fits = [fit_from_dict(c) for c in comps]
-    plt = _plt()
-    cols = min(3, len(fits))
-    rows = int(math.ceil(len(fits) / cols))
-    top_h = 0.55 * len(fits) + 1.6
-    width = max(15.0, 5.0 * cols)
-    fig = plt.figure(figsize=(width, top_h + 4.4 * rows + 1.0), layout="constrained")
-    top, bottom = fig.subfigures(2, 1, height_ratios=[top_h, 4.4 * rows + 1.0], hspace=0.04)
-    draw_exponents(top.subplots(), fits)
-    top.suptitle(
-        _wrap(
-            f"{row['id']}: measured {row['verdict']} (recorded {row['expected']}); "
-            f"the {len(fits)} {_which(row)} components",
-            140,
-        ),
-        fontsize=FONT + 2,
+def figure_fits(row: dict[str, Any], evidence: dict[str, Any]) -> dict[str, list[Fit]]:
+    """What the headline figure of a rate row draws, from its evidence: ``summary``, the
+    components with a fitted exponent (one row each in the exponent summary); ``panels``,
+    the components with a point to plot (one log-log panel each); ``left_out``, the
+    components with neither (named, with the reason, in the figure's title)."""
+    fits = [fit_from_dict(c) for c in _components(evidence, _role_for(row))]
+    return dict(
+        summary=[f for f in fits if np.isfinite(f.slope)],
+        panels=[f for f in fits if has_points(f)],
+        left_out=[f for f in fits if not np.isfinite(f.slope) and not has_points(f)],
     )
-    axes = np.atleast_1d(bottom.subplots(rows, cols, squeeze=False)).ravel()
-    drawn: set[str] = set()
-    for ax, f in zip(axes, fits, strict=False):
-        drawn |= draw_fit(ax, f)
-    for ax in axes[len(fits) :]:
-        ax.axis("off")
-    shared_legend(bottom, drawn)
+
+
+def _without_exponent(parts: dict[str, list[Fit]]) -> str:
+    drawn = [f for f in parts["panels"] if not np.isfinite(f.slope)]
+    if not drawn:
+        return ""
+    return "points but no exponent (panel only): " + "; ".join(
+        f"{_short(f.name)} ({f.reason})" for f in drawn
+    )
+
+
+def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Path | None:
+    """The headline figure of a rate row (:func:`figure_fits`): the exponent summary of its
+    components with an exponent on top, the log-log panels of those with points below
+    (``fitting.draw_fit``: seed means with clipped error bars, the fit with its CI band, the
+    claimed slope, the bound with constant 1); the grid has as many panels as there are
+    components to draw, and the title names the components left out. ``None`` when no
+    component has anything to draw."""
+    parts = figure_fits(row, evidence)
+    summary, panels = parts["summary"], parts["panels"]
+    if not summary and not panels:
+        return None
+    plt = _plt()
+    n_all = len(summary) + len(parts["left_out"]) + sum(not np.isfinite(f.slope) for f in panels)
+    cols = max(1, min(3, len(panels)))
+    rows = int(math.ceil(len(panels) / cols))
+    notes = [t for t in (left_out_text(parts["left_out"]), _without_exponent(parts)) if t]
+    title = _wrap(
+        f"{row['id']}: measured {row['verdict']} (recorded {row['expected']}); "
+        f"the {n_all} {_which(row)} components",
+        140,
+    )
+    title += "".join("\n" + _wrap(t, 140) for t in notes)
+    n_title = title.count("\n") + 1
+    top_h = (0.55 * len(summary) + 1.6 if summary else 0.0) + 0.25 * n_title
+    bottom_h = 4.4 * rows + 1.0 if panels else 0.0
+    fig = plt.figure(figsize=(15.0, top_h + bottom_h), layout="constrained")
+    if summary and panels:
+        top, bottom = fig.subfigures(2, 1, height_ratios=[top_h, bottom_h], hspace=0.04)
+    else:
+        top = bottom = fig
+    if summary:
+        ax = top.subplots()
+        ax.set_gid("exponents")
+        draw_exponents(ax, summary)
+    top.suptitle(title, fontsize=FONT + 2)
+    if panels:
+        axes = np.atleast_1d(bottom.subplots(rows, cols, squeeze=False)).ravel()
+        drawn: set[str] = set()
+        for ax, f in zip(axes, panels, strict=False):
+            drawn |= draw_fit(ax, f)
+        for ax in axes[len(panels) :]:
+            ax.axis("off")
+        shared_legend(bottom, drawn)
     return save_figure(fig, path)
 
 
@@ -356,8 +392,11 @@ def headline_figure(
     path: Path, row: dict[str, Any], details: dict[str, Any], evidence: dict[str, Any] | None
 ) -> Path | None:
     """The claim's headline PNG at ``path`` (module docstring), or ``None``."""
-    if row["kind"] == "asymptotic rate" and evidence is not None:
-        return rate_figure(path, row, evidence)
+    if row["kind"] == "asymptotic rate":
+        if evidence is None and details.get("fit") is not None:
+            evidence = {"components": [details["fit"]]}  # a one-fit rate check (checks.eq23)
+        if evidence is not None:
+            return rate_figure(path, row, evidence)
     return exact_figure(path, row, details)
 
 

@@ -98,6 +98,10 @@ __all__ = [
     "n_for_eps",
     "worst_verdict",
     "plot_fits",
+    "draw_fit",
+    "has_points",
+    "panel_title",
+    "left_out_text",
     "write_rows",
     "RESULTS_DIR",
 ]
@@ -696,17 +700,38 @@ def fit_from_dict(d: dict[str, Any]) -> Fit:
     return Fit(**kw)
 
 
+#: A log-log panel's x axis reaches this factor beyond the smallest and the largest knob.
+X_MARGIN = 1.25
+
+
+def _spread(xs: np.ndarray, gap: float) -> np.ndarray:
+    """The sorted positive ``xs``, thinned so that neighbours are at least ``gap`` apart in
+    log10 (the first and the last always kept): tick positions whose labels cannot run
+    into each other however unevenly the knob values are spaced."""
+    lx = np.log10(xs)
+    keep = [0]
+    for i in range(1, lx.size):
+        if lx[i] - lx[keep[-1]] >= gap - 1e-12:
+            keep.append(i)
+    if keep[-1] != lx.size - 1:  # the last value replaces a neighbour too close to it
+        keep[-1] = lx.size - 1
+    if len(keep) > 1 and lx[keep[-1]] - lx[keep[-2]] < gap - 1e-12:
+        del keep[-2]
+    return xs[keep]
+
+
 def _log_ticks(ax: Any, x: np.ndarray) -> None:
-    """Log x axis whose labels never overlap: the knob values themselves when the range
-    is under two decades, else decades only (no minor labels)."""
+    """Log x axis whose labels never overlap: some of the knob values themselves, at least a
+    sixth of the axis apart (:func:`_spread`), when the range is under two decades, else
+    decades only (no minor labels)."""
     from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
 
     ax.set_xscale("log")
     xs = np.unique(x[np.isfinite(x) & (x > 0)])
     ax.xaxis.set_minor_formatter(NullFormatter())
     if xs.size and xs.max() / xs.min() < 100:
-        shown = xs if xs.size <= 6 else xs[:: int(np.ceil(xs.size / 6))]
-        ax.xaxis.set_major_locator(FixedLocator(shown))
+        span = np.log10(xs.max() / xs.min()) + 2 * np.log10(X_MARGIN)
+        ax.xaxis.set_major_locator(FixedLocator(_spread(xs, span / 6)))
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
     else:
         ax.xaxis.set_major_locator(LogLocator(base=10, numticks=6))
@@ -721,44 +746,61 @@ def _through(x: np.ndarray, centre: tuple[float, float], slope: float) -> np.nda
     return centre[1] * (x / centre[0]) ** slope
 
 
-def draw_fit(ax: Any, f: Fit, *, role: str | None = None, width: int = 52) -> set[str]:
-    """One log-log panel of ``f`` on ``ax``: seed means with standard-error bars, the fitted
-    line with its 95% CI of slopes as a band, a line of the *claimed* slope through the same
-    centre, and the bound with constant 1 where known. The y range is set by the data and
-    the lines, so error bars that reach below it are clipped at the axis (a bar reaching
-    zero would otherwise stretch a log axis down to 1e-18). Returns the names of the drawn
-    elements (for one shared legend)."""
-    drawn: set[str] = set()
+def _points(f: Fit) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, mean, sem, ok)`` of ``f``, cut to a common length; ``ok``: the points a log-log
+    panel can show (finite, positive knob and mean)."""
     x = np.asarray(f.x, dtype=float)
     y = np.asarray(f.mean, dtype=float)
     n = min(x.size, y.size)
     x, y = x[:n], y[:n]
     s = np.asarray(f.sem, dtype=float)[:n] if len(f.sem) >= n else np.full(n, np.nan)
-    ok = np.isfinite(x) & (x > 0) & np.isfinite(y) & (y > 0)
+    return x, y, s, np.isfinite(x) & (x > 0) & np.isfinite(y) & (y > 0)
+
+
+def has_points(f: Fit) -> bool:
+    """Whether ``f`` has a point a log-log panel can show (figures leave the others out)."""
+    return bool(_points(f)[3].any())
+
+
+def fit_note(f: Fit) -> str:
+    """``name (reason)`` of a fit a figure leaves out (its text says so instead)."""
+    return f"{f.name} ({f.reason})"
+
+
+def panel_title(f: Fit, role: str | None = None, width: int = 52) -> str:
+    """A panel's title: ``[role] name``, then verdict, slope, CI and claimed exponent, each
+    part wrapped at ``width`` characters."""
     head = (f"[{_ROLE_NAMES.get(role, role)}] " if role else "") + f.name
-    title = textwrap.fill(head, width)
     lo, hi = f.ci
-    title += f"\n{f.verdict}: slope {f.slope:.3g}, CI [{lo:.3g}, {hi:.3g}], claimed {f.claimed:g}"
-    ax.set_title(title, fontsize=FONT, color=VERDICT_COLOURS.get(f.verdict, "black"))
+    tail = f"{f.verdict}: slope {f.slope:.3g}, CI [{lo:.3g}, {hi:.3g}], claimed {f.claimed:g}"
+    return textwrap.fill(head, width) + "\n" + textwrap.fill(tail, width)
+
+
+def draw_fit(ax: Any, f: Fit, *, role: str | None = None, width: int = 52) -> set[str]:
+    """One log-log panel of ``f`` on ``ax``: seed means with standard-error bars, the fitted
+    line with its 95% CI of slopes as a band, a line of the *claimed* slope through the same
+    centre, and the bound with constant 1 where known. The y range is set by the data and
+    the lines, so error bars that reach below it are clipped at the axis (a bar reaching
+    zero would otherwise stretch a log axis down to 1e-18). The axes' gid is ``fit:<name>``
+    (what a test reads back). Returns the names of the drawn elements (for one shared
+    legend). A fit with no point to show is an error: figures leave it out
+    (:func:`has_points`) and name it in their text."""
+    drawn: set[str] = set()
+    x, y, s, ok = _points(f)
+    n = x.size
+    if not ok.any():
+        raise ValueError(f"{f.name}: no point to plot ({f.reason}); leave the panel out")
+    ax.set_gid(f"fit:{f.name}")
+    lo, hi = f.ci
+    ax.set_title(
+        panel_title(f, role, width), fontsize=FONT, color=VERDICT_COLOURS.get(f.verdict, "black")
+    )
     ax.tick_params(labelsize=FONT)
     ax.set_xlabel(f.knob, fontsize=FONT)
     quantity = str(f.extra.get("quantity", "quantity"))
     if "N(eps)" in f.name:  # sample-complexity fits: y is the |D| needed for accuracy eps
         quantity = f"N(eps): |D| needed for {quantity} <= eps"
     ax.set_ylabel(textwrap.fill(quantity, 40), fontsize=FONT)
-    if not ok.any():
-        ax.set_xticks([])
-        ax.set_yticks([])
-        ax.text(
-            0.5,
-            0.5,
-            textwrap.fill(f"nothing to plot: {f.reason}", 34),
-            ha="center",
-            va="center",
-            fontsize=FONT,
-            transform=ax.transAxes,
-        )
-        return drawn
     xo, yo = x[ok], y[ok]
     shown = [yo]
     centre = _anchor(xo, yo)
@@ -812,8 +854,8 @@ def draw_fit(ax: Any, f: Fit, *, role: str | None = None, width: int = 52) -> se
         drawn.add("neps")
     ax.set_yscale("log")
     ax.set_ylim(ylo, yhi)
-    _log_ticks(ax, x)
-    ax.set_xlim(xo.min() / 1.25, xo.max() * 1.25)
+    _log_ticks(ax, xo)
+    ax.set_xlim(xo.min() / X_MARGIN, xo.max() * X_MARGIN)
     return drawn
 
 
@@ -854,6 +896,13 @@ def shared_legend(owner: Any, drawn: set[str]) -> None:
         )
 
 
+def left_out_text(fits: Sequence[Fit]) -> str:
+    """The line a figure carries for the fits it has no panel for (none: empty)."""
+    if not fits:
+        return ""
+    return "no point to plot, so no panel: " + "; ".join(fit_note(f) for f in fits)
+
+
 def plot_fits(
     path: Path,
     fits: Sequence[Fit],
@@ -863,23 +912,33 @@ def plot_fits(
     cols: int = 4,
 ) -> Path:
     """Log-log panels (:func:`draw_fit`), ``cols`` per row, one legend for all of them
-    below, the title above; every text at :data:`FONT` points. Written atomically."""
+    below, the title above; every text at :data:`FONT` points. Fits with no point to show
+    get no panel (the grid shrinks); the title names them with their reason. Written
+    atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = len(fits)
+    roles = [None] * len(fits) if roles is None else list(roles)
+    shown = [(f, r) for f, r in zip(fits, roles, strict=True) if has_points(f)]
+    empty = [f for f in fits if not has_points(f)]
+    n = len(shown)
     cols = max(1, min(cols, n))
-    rows = int(np.ceil(n / cols)) if n else 1
+    rows = int(np.ceil(n / cols))
     fig = plt.figure(figsize=(5.0 * cols, 4.3 * rows + 1.2), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     drawn: set[str] = set()
-    for k, (ax, f) in enumerate(zip(axes, fits, strict=False)):
-        drawn |= draw_fit(ax, f, role=None if roles is None else roles[k])
-    for ax in axes[n:]:
-        ax.axis("off")
-    fig.suptitle(textwrap.fill(title, 45 * cols), fontsize=FONT + 2)
+    if n:
+        axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+        for ax, (f, role) in zip(axes, shown, strict=False):
+            drawn |= draw_fit(ax, f, role=role)
+        for ax in axes[n:]:
+            ax.axis("off")
+    note = left_out_text(empty)
+    fig.suptitle(
+        textwrap.fill(title, 45 * cols) + ("\n" + textwrap.fill(note, 45 * cols) if note else ""),
+        fontsize=FONT + 2,
+    )
     shared_legend(fig, drawn)
     return save_figure(fig, path)
 
