@@ -215,7 +215,7 @@ def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Pa
     notes = [t for t in (left_out_text(parts["left_out"]), _without_exponent(parts)) if t]
     title = _wrap(
         f"{row['id']}: measured {row['verdict']} (recorded {row['expected']}); "
-        f"the {n_all} {_which(row)} components",
+        f"the {n_all} {_which(row)} component{'s' if n_all != 1 else ''}",
         140,
     )
     title += "".join("\n" + _wrap(t, 140) for t in notes)
@@ -244,9 +244,15 @@ def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Pa
 
 
 # ----------------------------------------------------------------------------- exact figures
-def _draw_lhs_rhs(ax: Any, lhs: float, rhs: float, what: str, stored: bool) -> None:
+def _draw_lhs_rhs(
+    ax: Any, lhs: float, rhs: float, what: str, stored: bool, sides: Sequence[str] | None = None
+) -> None:
     vals = [lhs, rhs]
-    names = ["lhs", "rhs"]
+    names = (
+        ["lhs", "rhs"]
+        if not sides
+        else [_wrap(f"{k}:\n{v}", 24) for k, v in zip(["lhs", "rhs"], sides, strict=True)]
+    )
     pos = all(v > 0 for v in vals)
     log = pos and max(vals) / min(vals) > 30
     cols = [VERDICT_COLOURS["refuted"] if lhs > rhs else VERDICT_COLOURS["holds"], "#57606a"]
@@ -378,6 +384,7 @@ def exact_figure(path: Path, row: dict[str, Any], details: dict[str, Any]) -> Pa
                 float(details["rhs"]),
                 what,
                 bool(details.get("stored")),
+                details.get("sides"),
             )
             i = 1
         if gaps:

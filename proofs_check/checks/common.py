@@ -240,8 +240,13 @@ def inequality_check(
     *,
     budget: float = 2.0,
     what: str = "lhs <= rhs",
+    sides: tuple[str, str] | None = None,
 ) -> Callable[[], Measurement]:
     """A check function: adversarial search of ``gap`` over ``strategy``.
+
+    ``what``: the inequality ``gap`` tests, as the texts print it; ``sides``: what its two
+    values are (e.g. squared norms, where the gap squares both sides of the printed
+    statement), named beside the numbers in the figure text and on the figure.
 
     No violation: ``holds`` (how many examples, the worst relative gap). A violation: the
     minimal example is written by :func:`store_counterexample` (the tracked
@@ -249,6 +254,12 @@ def inequality_check(
     verdict is ``refuted``.
     """
     register_gap(claim_id, gap)
+    named = {} if sides is None else {"sides": list(sides)}
+
+    def violation(lhs: float, rhs: float) -> str:
+        if sides is None:
+            return f"lhs = {lhs:.6g} > rhs = {rhs:.6g}"
+        return f"lhs {sides[0]} = {lhs:.6g} > rhs {sides[1]} = {rhs:.6g}"
 
     def check() -> Measurement:
         res = adversarial_search(
@@ -271,7 +282,7 @@ def inequality_check(
                 )
                 return Measurement(
                     "refuted",
-                    f"lhs = {lhs:.6g} > rhs = {rhs:.6g} on {_shape(cex)} (found by the {how} "
+                    f"{violation(lhs, rhs)} on {_shape(cex)} (found by the {how} "
                     f"search after {res.n_examples} small examples)",
                     evidence,
                     {
@@ -280,6 +291,7 @@ def inequality_check(
                         "n_examples": res.n_examples,
                         "inequality": what,
                         "gaps": res.gaps,
+                        **named,
                     },
                 )
         if not res.violated:
@@ -288,7 +300,7 @@ def inequality_check(
                 lhs, rhs = stored
                 return Measurement(
                     "refuted",
-                    f"stored counterexample re-checked: lhs = {lhs:.6g} > rhs = {rhs:.6g}; "
+                    f"stored counterexample re-checked: {violation(lhs, rhs)}; "
                     f"this run's search found no new one in {res.n_examples} examples",
                     rel_path(COUNTEREXAMPLE_DIR / f"{claim_id}.json"),
                     {
@@ -298,6 +310,7 @@ def inequality_check(
                         "stored": True,
                         "inequality": what,
                         "gaps": res.gaps,
+                        **named,
                     },
                 )
             extra, details = "", {}
@@ -336,7 +349,7 @@ def inequality_check(
         )
         return Measurement(
             "refuted",
-            f"lhs = {res.lhs:.6g} > rhs = {res.rhs:.6g} on {_shape(res.counterexample)} "
+            f"{violation(res.lhs, res.rhs)} on {_shape(res.counterexample)} "
             f"(minimal, after {res.n_examples} examples)",
             evidence,
             {
@@ -345,6 +358,7 @@ def inequality_check(
                 "n_examples": res.n_examples,
                 "inequality": what,
                 "gaps": res.gaps,
+                **named,
             },
         )
 

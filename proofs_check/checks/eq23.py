@@ -42,6 +42,8 @@ N_GRID = (100, 300, 1000, 3000, 10_000, 30_000, 100_000)
 T_GRID = (8.0, 16.0, 32.0, 64.0, 128.0)
 N_SCALE = 10_000
 GAMMA_RATE = 0.9
+#: The measured quantity, as the figures' y axes name it.
+DEVIATION = "|E_tilde_N(Q^pi) - E_tilde_inf(Q^pi)|"
 
 
 def _seeds() -> int:
@@ -98,7 +100,14 @@ def rate_fit():
     """The ``|D|`` sweep of the deviation (claimed exponent -1)."""
     inst = fork(GAMMA_RATE)
     Y = deviation_matrix(inst, N_GRID, _seeds())
-    return fit_exponent(N_GRID, Y, -1.0, name="fork, |E_tilde_N - E_tilde_inf| at Q^pi", knob="|D|")
+    return fit_exponent(
+        N_GRID,
+        Y,
+        -1.0,
+        name="fork, |E_tilde_N - E_tilde_inf| at Q^pi",
+        knob="|D|",
+        extra={"quantity": DEVIATION},
+    )
 
 
 @functools.cache
@@ -111,7 +120,12 @@ def scale_fit():
         ]
     )
     return fit_exponent(
-        T_GRID, Y, 0.0, name=f"fork, deviation at |D| = {N_SCALE}", knob="T = 1/(1-gamma)"
+        T_GRID,
+        Y,
+        0.0,
+        name=f"fork, deviation at |D| = {N_SCALE}",
+        knob="T = 1/(1-gamma)",
+        extra={"quantity": DEVIATION},
     )
 
 
@@ -132,7 +146,12 @@ def excess_loss_fit():
             Qh = np.bincount(s[:N], weights=y[:N], minlength=3) / np.maximum(cnt, 1)
             Y[k, j] = float(mu @ (Qh - TQ) ** 2)
     return fit_exponent(
-        N_GRID, Y, -1.0, name="fork, excess loss of the frozen-target minimiser", knob="|D|"
+        N_GRID,
+        Y,
+        -1.0,
+        name="fork, excess loss of the frozen-target minimiser",
+        knob="|D|",
+        extra={"quantity": "E_mu[(Q_hat_N - T^pi Q^pi)^2]"},
     )
 
 

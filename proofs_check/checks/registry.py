@@ -50,7 +50,13 @@ CHECKS: dict[str, Check] = dict(
         # ------------------------------------------------------------------ lemma_1
         _search("lemma1.contraction", lemma_setting(two_q=True), steps.gap_contraction),
         _search("lemma1.eq19", lemma_setting(), steps.gap_eq19),
-        _search("lemma1.eq20", lemma_setting(), steps.gap_eq20),
+        _search(
+            "lemma1.eq20",
+            lemma_setting(),
+            steps.gap_eq20,
+            what="||T Q_hat - Q_hat||_inf^2 <= C E_{d^{pi_b}}[(T Q_hat - Q_hat)^2] (eq_20 squared)",
+            sides=("||T Q_hat - Q_hat||_inf^2", "C E_{d^{pi_b}}[(T Q_hat - Q_hat)^2]"),
+        ),
         _search("lemma1.eq20_corrected", lemma_setting(), steps.gap_eq20_corrected),
         _search(
             "lemma1.uniform_convergence",
