@@ -56,7 +56,7 @@ from .rates.fitting import (
 )
 from .search import TOL
 
-__all__ = ["write_report", "headline_figure", "figure_fits", "MAX_INLINE"]
+__all__ = ["write_report", "headline_figure", "figure_fits", "carries", "MAX_INLINE"]
 
 #: Arrays with at most this many entries are shown in a counterexample's table.
 MAX_INLINE = 12
@@ -186,6 +186,18 @@ def figure_fits(row: dict[str, Any], evidence: dict[str, Any]) -> dict[str, list
         panels=[f for f in fits if has_points(f)],
         left_out=[f for f in fits if not np.isfinite(f.slope) and not has_points(f)],
     )
+
+
+def carries(text: str, f: Fit) -> bool:
+    """Whether a row's figure text carries the fit ``f``: its name and its exponent (as
+    ``Fit.figure`` prints it, or the words "no exponent")."""
+    value = f"{f.slope:.3g}" if np.isfinite(f.slope) else "no exponent"
+    start = text.find(f.name)
+    while start >= 0:
+        if value in text[start + len(f.name) : start + len(f.name) + 120]:
+            return True
+        start = text.find(f.name, start + 1)
+    return False
 
 
 def _without_exponent(parts: dict[str, list[Fit]]) -> str:

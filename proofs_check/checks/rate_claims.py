@@ -12,7 +12,7 @@ from collections.abc import Callable
 from ..outputs import evidence_name
 from .common import Measurement
 
-__all__ = ["rate_check", "measure_network_factor"]
+__all__ = ["rate_check", "measure_network_factor", "with_drawn_fits"]
 
 
 def rate_check(claim_id: str, regime: str = "headline") -> Callable[[], Measurement]:
@@ -49,9 +49,22 @@ def rate_check(claim_id: str, regime: str = "headline") -> Callable[[], Measurem
             "written": res["written"],
         }
         name = evidence_name(res["written"]["evidence"], res.get("evidence"))
-        return Measurement(verdict, figure, name, details)
+        row_id = claim_id if regime == "headline" else f"{claim_id}.paper_regime"
+        return Measurement(verdict, with_drawn_fits(row_id, figure, res), name, details)
 
     return check
+
+
+def with_drawn_fits(row_id: str, figure: str, evidence: dict) -> str:
+    """``figure`` with every fit that the row's headline PNG draws (``report.figure_fits``:
+    a row of the exponent summary or a log-log panel) and that it does not already carry
+    (name and exponent, ``report.carries``) appended, so the text says all the PNG shows."""
+    from ..report import carries, figure_fits
+
+    parts = figure_fits({"id": row_id}, evidence)
+    drawn = {id(f): f for f in parts["summary"] + parts["panels"]}
+    missing = [f.figure() for f in drawn.values() if not carries(figure, f)]
+    return figure + ("; also drawn: " + "; ".join(missing) if missing else "")
 
 
 def _line(c: dict) -> str:
@@ -91,7 +104,7 @@ def measure_network_factor() -> Measurement:
     r = measured_network_factor()
     return Measurement(
         r["verdict"],
-        f"{r['regime']}: {r['figure']}",
+        with_drawn_fits("thm1.network_factor", f"{r['regime']}: {r['figure']}", r),
         evidence_name(r["written"]["evidence"], r.get("evidence")),
         {
             "plot": r["plot"],
