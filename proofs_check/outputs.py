@@ -19,12 +19,17 @@ is written only with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1`` (``lexisafe counterexa
 ``results_dir()/counterexamples/<id>.json``. The stored (tracked) ones are what every run
 reads and re-checks.
 
-Names in verdict rows (``evidence``): a file written here is named by its tracked twin
-(``proofs_check/results/<rel>``) when that exists, since that is the recorded evidence a
-reader of the repository finds (under the derandomized ``ci`` profile a run writes the same
-bytes; ``test_results.py`` compares them); otherwise by the path written. Writes are atomic
-(a temporary file renamed into place), so processes that share a directory never read a
-half-written file.
+Names of evidence: a check's measurement names a file it wrote by its tracked twin
+(``proofs_check/results/<rel>``) when that exists (:func:`evidence_name`: the recorded
+evidence a reader of the repository finds, the same whatever directory the measurement ran
+in; under the derandomized ``ci`` profile a run writes the same bytes, ``test_results.py``
+compares them), otherwise by the path written. A verdict row names the file this run wrote
+in its results directory of the moment, with the committed file beside it
+(:func:`evidence_row`: ``<written> (committed: <tracked>)``; the tracked name alone when
+the run wrote the tracked place); a measurement cached in the process from another results
+directory has its file copied into the current one first, so a row depends on the results
+directory, never on the order of a session. Writes are atomic (a temporary file renamed
+into place), so processes that share a directory never read a half-written file.
 
 The variables travel to dask workers with every task (``engine``).
 """
@@ -51,6 +56,8 @@ __all__ = [
     "counterexample_path",
     "tracked_twin",
     "evidence_name",
+    "evidence_row",
+    "evidence_paths",
     "rel_path",
     "atomic_write_text",
     "atomic_write_bytes",
@@ -162,6 +169,52 @@ def evidence_name(written: str | Path, tracked: str | Path | None = None) -> str
     results directory is when the row is built."""
     twin = REPO_ROOT / tracked if tracked is not None else tracked_twin(written)
     return rel_path(twin if twin is not None and twin.exists() else written)
+
+
+#: How a verdict row puts the committed file beside the written one (:func:`evidence_row`).
+COMMITTED = " (committed: "
+
+
+def _current_place(tracked: Path) -> Path | None:
+    """Where this run writes the file whose tracked twin is ``tracked`` now (``None``:
+    ``tracked`` is not a tracked results or counterexample file)."""
+    tracked = tracked.resolve()
+    if tracked.is_relative_to(TRACKED_COUNTEREXAMPLES.resolve()):
+        if write_counterexamples():
+            return tracked
+        return _run_dir() / tracked.relative_to(PACKAGE)
+    if tracked.is_relative_to(TRACKED_RESULTS.resolve()):
+        rel = tracked.relative_to(TRACKED_RESULTS.resolve())
+        if rel.parts and rel.parts[0] == "rates" and "counterexamples" in rel.parts[:2]:
+            return tracked if write_counterexamples() else _run_dir() / rel
+        return results_dir() / rel
+    return None
+
+
+def evidence_row(written: str | Path, recorded: str) -> str:
+    """How a verdict row names evidence this run wrote (module docstring): ``recorded`` is
+    the measurement's name for it (:func:`evidence_name`: the tracked twin when it exists,
+    else the written path, returned as it is). With a tracked twin, the row names the file
+    in this run's results directory, ``<written> (committed: <tracked>)``, copying
+    ``written`` there first when a cached measurement wrote it in another directory; the
+    tracked name alone when that is where this run writes."""
+    tracked = REPO_ROOT / recorded
+    here = _current_place(tracked) if tracked.exists() else None
+    if here is None or here.resolve() == tracked.resolve():
+        return recorded
+    src = Path(written).resolve()
+    if src != here.resolve() and src.exists():
+        atomic_write_bytes(here, src.read_bytes())
+    return f"{rel_path(here)}{COMMITTED}{recorded})"
+
+
+def evidence_paths(evidence: str) -> tuple[str, str | None]:
+    """``(written, committed)`` of a row's ``evidence`` (:func:`evidence_row`); ``committed``
+    is ``None`` when the row names one file (or describes a search)."""
+    if evidence.endswith(")") and COMMITTED in evidence:
+        written, committed = evidence[:-1].rsplit(COMMITTED, 1)
+        return written, committed
+    return evidence, None
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:

@@ -38,9 +38,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .outputs import (
+    COMMITTED,
     REPO_ROOT,
     RESULTS_ENV,
     WRITE_RESULTS_ENV,
+    evidence_paths,
     rel_path,
 )
 from .rates.fitting import (
@@ -446,8 +448,10 @@ def _local_results(out: Path, written: dict[str, str]) -> dict[str, Path]:
 
 
 def _evidence_file(out: Path, evidence: str) -> Path | None:
-    """The file a row's ``evidence`` names, as a path inside ``out`` (copied there), or
-    ``None`` when the evidence is not a file (a description of the search)."""
+    """The file ``evidence`` (one file a row names) as a path inside ``out`` (copied there:
+    a stored counterexample to ``out/counterexamples/``, committed rate evidence to
+    ``out/committed/results/``), or ``None`` when the evidence is not a file (a description
+    of the search)."""
     if not evidence.endswith(".json"):
         return None
     src = Path(evidence)
@@ -457,7 +461,15 @@ def _evidence_file(out: Path, evidence: str) -> Path | None:
     with contextlib.suppress(ValueError):
         src.resolve().relative_to(out)
         return src.resolve()
-    return _copy_into(src, out / "counterexamples" / src.name)
+    from .outputs import PACKAGE
+
+    try:
+        rel = src.resolve().relative_to(PACKAGE)
+    except ValueError:
+        return _copy_into(src, out / "counterexamples" / src.name)
+    if rel.parts[0] != "counterexamples":  # committed rate evidence: DIR/committed/results/...
+        rel = Path("committed") / rel
+    return _copy_into(src, out / rel)
 
 
 # ----------------------------------------------------------------------------- markdown
@@ -623,7 +635,11 @@ def _markdown(out: Path, entries: list[dict[str, Any]], header: dict[str, str]) 
         ]
         if e["evidence_file"] is not None:
             link = _link(out, e["evidence_file"])
-            lines.append(f"- **Evidence**: [`{link}`]({link}) (recorded as `{r['evidence']}`)")
+            line = f"- **Evidence**: [`{link}`]({link})"
+            if e["committed_file"] is not None:
+                c = _link(out, e["committed_file"])
+                line += f" (this run's file); committed: [`{c}`]({c}) (`{e['committed']}`)"
+            lines.append(line)
         else:
             lines.append(f"- **Evidence**: {r['evidence']}")
         if r.get("condition"):
@@ -684,7 +700,13 @@ def write_report(
             local = _local_results(out, details["written"])
             evidence = json.loads(local["evidence"].read_text())
         fig = headline_figure(out / "figures" / f"{row['id']}.png", row, details, evidence)
-        ev_file = local.get("evidence") or _evidence_file(out, row["evidence"])
+        written, committed = evidence_paths(row["evidence"])
+        ev_file = local.get("evidence") or _evidence_file(out, written)
+        committed_file = None if committed is None else _evidence_file(out, committed)
+        if committed_file is not None and committed_file == ev_file:
+            committed_file = None
+        if ev_file is not None and committed is not None:  # the row names files inside DIR
+            row = dict(row, evidence=f"{_link(out, ev_file)}{COMMITTED}{committed})")
         cx = None
         if ev_file is not None and "written" not in details and row["verdict"] == "refuted":
             cx = counterexample_table(ev_file)
@@ -700,6 +722,8 @@ def write_report(
                 png=None if fig is None else _link(out, fig),
                 components_png=_link(out, local["plot"]) if "plot" in local else None,
                 evidence_file=ev_file,
+                committed_file=committed_file,
+                committed=committed,
                 components=comps,
                 counterexample=cx,
             )

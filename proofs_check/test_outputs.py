@@ -82,6 +82,34 @@ def test_a_rate_result_cached_in_another_results_dir_names_the_tracked_evidence(
     assert outputs.evidence_name(written) != tracked
 
 
+def test_a_row_names_the_file_this_run_wrote_with_the_committed_one_beside(
+    run_dir, tmp_path, monkeypatch
+):
+    """The verdict row names the evidence file in this run's results directory, with the
+    committed file beside it; a result cached from another directory is copied into the
+    current one first, so the row depends on the results directory, not on the session's
+    order; with ``LEXISAFE_WRITE_RESULTS=1`` the row names the tracked file alone."""
+    from proofs_check.checks import registry
+
+    measures._measured.cache_clear()
+    cid = "control.rate_true_exponent"
+    monkeypatch.setattr(registry, "measure", lambda c: registry.CHECKS[c]())
+    tracked = outputs.rel_path(TRACKED_EVIDENCE)
+    ((row, m),) = registry.measurements([cid])
+    here = run_dir.resolve() / "rates" / "ci" / TRACKED_EVIDENCE.name
+    assert row["evidence"] == f"{here} (committed: {tracked})"
+    assert outputs.evidence_paths(row["evidence"]) == (str(here), tracked)
+    assert m.evidence == tracked  # the measurement's own name stays the recorded one
+    elsewhere = tmp_path / "elsewhere"
+    monkeypatch.setenv(outputs.RESULTS_ENV, str(elsewhere))
+    ((row2, _),) = registry.measurements([cid])  # cached in measures, written in run_dir
+    moved = elsewhere.resolve() / "rates" / "ci" / TRACKED_EVIDENCE.name
+    assert row2["evidence"] == f"{moved} (committed: {tracked})"
+    assert moved.read_bytes() == here.read_bytes()
+    monkeypatch.setenv(outputs.WRITE_RESULTS_ENV, "1")
+    assert outputs.evidence_row(here, tracked) == tracked
+
+
 def test_negative_control_write_results_does_write_the_tracked_place(run_dir, monkeypatch):
     """With ``LEXISAFE_WRITE_RESULTS=1`` the same call writes the tracked directory (here a
     stand-in for it), so the test above would notice a writer that ignores the switch."""

@@ -210,8 +210,13 @@ def store_counterexample(claim_id: str, example: dict[str, Any], meta: dict[str,
     the run's results directory) and return the name the verdict row gives as evidence: the
     stored, tracked file when there is one (the recorded counterexample, which every run
     re-checks), else the file just written."""
+    return _store(claim_id, example, meta)[0]
+
+
+def _store(claim_id: str, example: dict[str, Any], meta: dict[str, Any]) -> tuple[str, str]:
+    """:func:`store_counterexample`'s name and the path written."""
     path = save_counterexample(claim_id, example, meta, counterexample_path(claim_id).parent)
-    return evidence_name(path)
+    return evidence_name(path), str(path)
 
 
 def _shape(ex: dict[str, Any]) -> str:
@@ -277,7 +282,7 @@ def inequality_check(
                     cex, lhs, rhs, how = found["violation"], found["lhs"], found["rhs"], "targeted"
                 else:
                     cex, lhs, rhs, how = found.counterexample, found.lhs, found.rhs, "S<=20"
-                evidence = store_counterexample(
+                evidence, written = _store(
                     claim_id, cex, {"lhs": lhs, "rhs": rhs, "inequality": what, "found_by": how}
                 )
                 return Measurement(
@@ -291,6 +296,7 @@ def inequality_check(
                         "n_examples": res.n_examples,
                         "inequality": what,
                         "gaps": res.gaps,
+                        "counterexample_written": written,
                         **named,
                     },
                 )
@@ -344,7 +350,7 @@ def inequality_check(
                     **details,
                 },
             )
-        evidence = store_counterexample(
+        evidence, written = _store(
             claim_id, res.counterexample, {"lhs": res.lhs, "rhs": res.rhs, "inequality": what}
         )
         return Measurement(
@@ -358,6 +364,7 @@ def inequality_check(
                 "n_examples": res.n_examples,
                 "inequality": what,
                 "gaps": res.gaps,
+                "counterexample_written": written,
                 **named,
             },
         )

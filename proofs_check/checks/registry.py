@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 
 from ..claims import CLAIMS
 from ..engine import map_tasks
+from ..outputs import evidence_row
 from . import alg, corrected, eq23, lexi, steps
 from .common import Measurement, comparator_setting, inequality_check, lemma_setting
 from .definitions import measure_cmdp_as_lexicographic
@@ -214,6 +215,15 @@ def measure(claim_id: str) -> Measurement:
     return CHECKS[claim_id]()
 
 
+def _row_evidence(m: Measurement) -> str:
+    """The row's ``evidence``: the file this run wrote with the committed one beside it
+    (``outputs.evidence_row``), or the measurement's own text when it wrote no file."""
+    written = (m.details.get("written") or {}).get("evidence") or m.details.get(
+        "counterexample_written"
+    )
+    return m.evidence if written is None else evidence_row(written, m.evidence)
+
+
 def measurements(
     ids: Sequence[str] | None = None,
     *,
@@ -249,7 +259,7 @@ def measurements(
             "verdict": m.verdict,
             "expected": c.expected,
             "figure": m.figure,
-            "evidence": m.evidence,
+            "evidence": _row_evidence(m),
             "condition": c.condition,
             # the paper's prediction (rate entries: proofs_check.rates.predictions), apart
             # from ``expected`` (the regression snapshot)
