@@ -255,3 +255,152 @@ def test_report_command_progress_on_stderr_result_on_stdout(tmp_path):
     assert "claims" in p.stderr and "figures" in p.stderr  # the two progress bars
     assert "Warning" not in p.stderr, p.stderr[-2000:]
     assert (out / "figures" / "thm1.pdl.png").exists()
+
+
+# ----------------------------------------------------------------------------- every claim
+def outside_texts(fig) -> list[str]:
+    """Drawn texts of ``fig`` that reach outside the figure (a title cut at the edge)."""
+    W, H = fig.canvas.get_width_height()
+    return [
+        t.get_text()
+        for t, bb in drawn_texts(fig)
+        if bb.x0 < -1 or bb.y0 < -1 or bb.x1 > W + 1 or bb.y1 > H + 1
+    ]
+
+
+def test_negative_control_a_text_cut_at_the_edge_is_found():
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.set_title("a title much too long for a figure three inches wide " * 2, fontsize=10)
+    assert outside_texts(fig)
+    plt.close(fig)
+
+
+def _committed(cid: str) -> Path | None:
+    from proofs_check.outputs import TRACKED_RESULTS
+
+    stem = {"thm1.network_factor": "network_size"}.get(cid, cid.replace(".", "_"))
+    p = TRACKED_RESULTS / "rates" / "ci" / f"{stem}.json"
+    return p if p.exists() else None
+
+
+def _committed_result(cid: str, profile=None) -> dict:
+    """A rate measurement as ``rates.measured`` returns it, read from the committed evidence
+    (no sweep, no training)."""
+    p = _committed(cid)
+    res = json.loads(p.read_text())
+    res["written"] = {"evidence": str(p), "plot": str(p.with_suffix(".png")), "csv": ""}
+    return res
+
+
+@pytest.fixture(scope="module")
+def every_row():
+    """``(row, details, evidence)`` of every claim of the ledger: the rate claims with
+    committed evidence (``.deep`` included) built from it by their checks, every other claim
+    measured (``registry.measure``, cached for the process, so the suite measures it once)."""
+    from proofs_check import rates
+    from proofs_check.checks import rate_claims, registry
+    from proofs_check.claims import CLAIMS
+    from proofs_check.rates import network
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(rates, "measured", _committed_result)
+    mp.setattr(network, "measured_network_factor", lambda: _committed_result("thm1.network_factor"))
+    out = []
+    try:
+        for c in CLAIMS:
+            base = c.id.removesuffix(".paper_regime")
+            if _committed(base) is not None:
+                m = registry.CHECKS[c.id]()
+            else:
+                m = registry.measure(c.id)
+            evidence = None
+            if "written" in m.details:
+                evidence = json.loads(Path(m.details["written"]["evidence"]).read_text())
+            row = dict(id=c.id, kind=c.kind, verdict=m.verdict, expected=c.expected)
+            out.append((dict(row, figure=m.figure), dict(m.details), evidence))
+    finally:
+        mp.undo()
+    assert rate_claims is not None
+    return out
+
+
+def test_every_claim_has_a_figure(every_row, tmp_path, figures):
+    from proofs_check.claims import CLAIMS
+
+    missing = [
+        row["id"]
+        for row, details, evidence in every_row
+        if report.headline_figure(tmp_path / f"{row['id']}.png", row, details, evidence) is None
+    ]
+    assert [r["id"] for r, _, _ in every_row] == [c.id for c in CLAIMS]
+    assert missing == [], f"{len(missing)} claims without a figure: {missing}"
+    assert len(list(tmp_path.glob("*.png"))) == len(CLAIMS)
+
+
+def _expected_panels(row: dict, evidence: dict) -> tuple[list[dict], list[dict]]:
+    """From the evidence alone: the components a rate row's headline figure stands for
+    (the paper regime's total error for ``.paper_regime`` / ``.deep`` rows, else the
+    headline ones; all when the evidence has no roles), and those with a point to plot."""
+    role = "paper_total" if row["id"].endswith((".paper_regime", ".deep")) else "headline"
+    comps = evidence["components"]
+    if any("role" in c for c in comps):
+        comps = [c for c in comps if c.get("role") == role]
+
+    def points(c):
+        n = min(len(c["x"]), len(c["mean"]))
+        x, y = np.asarray(c["x"][:n], float), np.asarray(c["mean"][:n], float)
+        return bool((np.isfinite(x) & (x > 0) & np.isfinite(y) & (y > 0)).any())
+
+    return comps, [c for c in comps if points(c)]
+
+
+def _carried(text: str, c: dict) -> bool:
+    value = f"{c['slope']:.3g}" if np.isfinite(c["slope"]) else "no exponent"
+    i = text.find(c["name"])
+    while i >= 0:
+        if value in text[i + len(c["name"]) : i + len(c["name"]) + 120]:
+            return True
+        i = text.find(c["name"], i + 1)
+    return False
+
+
+def test_rate_figures_have_one_panel_per_fit_with_data_and_their_text_names_each_fit(
+    every_row, tmp_path, figures
+):
+    """Each rate claim's headline PNG against its evidence: one log-log panel per component
+    with a point to plot (the axes' gid names it) and nothing else, each with its points
+    drawn; no panel that says "nothing to plot"; the exponent summary has a row per fitted
+    exponent only; no text overlaps another or leaves the figure; the row's figure text
+    carries every fit the PNG draws."""
+    checked = 0
+    for row, details, evidence in every_row:
+        if row["kind"] != "asymptotic rate":
+            continue
+        if evidence is None:
+            evidence = {"components": [details["fit"]]}
+        comps, with_points = _expected_panels(row, evidence)
+        before = len(figures)
+        report.headline_figure(tmp_path / f"{row['id']}.png", row, details, evidence)
+        assert len(figures) == before + 1, row["id"]
+        fig = figures[-1][1]
+        panels = [ax for ax in fig.axes if (ax.get_gid() or "").startswith("fit:")]
+        assert [ax.get_gid()[4:] for ax in panels] == [c["name"] for c in with_points], row["id"]
+        for ax in panels:
+            pts = [ln for ln in ax.get_lines() if ln.get_gid() == "measured"]
+            assert pts and len(pts[0].get_xdata()) > 0, (row["id"], ax.get_gid())
+        texts = [t.get_text() for t, _ in drawn_texts(fig)]
+        assert not [t for t in texts if "nothing to plot" in t], row["id"]
+        fitted = [c for c in comps if np.isfinite(c["slope"])]
+        summary = [ax for ax in fig.axes if ax.get_gid() == "exponents"]
+        if fitted:
+            (ax,) = summary
+            assert len(ax.get_yticks()) == len(fitted), row["id"]
+        assert overlapping_texts(fig) == [], row["id"]
+        assert outside_texts(fig) == [], row["id"]
+        drawn = {c["name"]: c for c in fitted + with_points}
+        missing = [n for n, c in drawn.items() if not _carried(row["figure"], c)]
+        assert missing == [], f"{row['id']}: the figure text leaves out {missing}"
+        checked += 1
+    assert checked == 19  # every asymptotic-rate claim of the ledger
