@@ -38,9 +38,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .outputs import (
+    COMMITTED,
     REPO_ROOT,
     RESULTS_ENV,
     WRITE_RESULTS_ENV,
+    evidence_paths,
     rel_path,
 )
 from .rates.fitting import (
@@ -49,12 +51,14 @@ from .rates.fitting import (
     Fit,
     draw_fit,
     fit_from_dict,
+    has_points,
+    left_out_text,
     save_figure,
     shared_legend,
 )
 from .search import TOL
 
-__all__ = ["write_report", "headline_figure", "MAX_INLINE"]
+__all__ = ["write_report", "headline_figure", "figure_fits", "carries", "MAX_INLINE"]
 
 #: Arrays with at most this many entries are shown in a counterexample's table.
 MAX_INLINE = 12
@@ -173,44 +177,96 @@ def draw_exponents(ax: Any, fits: Sequence[Fit]) -> None:
     ax.grid(axis="x", alpha=0.3)
 
 
-def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Path | None:
-    """The headline figure of a rate row: the exponent summary of its headline components
-    on top, their log-log panels below (``fitting.draw_fit``: seed means with clipped error
-    bars, the fit with its CI band, the claimed slope, the bound with constant 1)."""
-    comps = _components(evidence, _role_for(row))
-    if not comps:
-        return None
-    fits = [fit_from_dict(c) for c in comps]
-    plt = _plt()
-    cols = min(3, len(fits))
-    rows = int(math.ceil(len(fits) / cols))
-    top_h = 0.55 * len(fits) + 1.6
-    width = max(15.0, 5.0 * cols)
-    fig = plt.figure(figsize=(width, top_h + 4.4 * rows + 1.0), layout="constrained")
-    top, bottom = fig.subfigures(2, 1, height_ratios=[top_h, 4.4 * rows + 1.0], hspace=0.04)
-    draw_exponents(top.subplots(), fits)
-    top.suptitle(
-        _wrap(
-            f"{row['id']}: measured {row['verdict']} (recorded {row['expected']}); "
-            f"the {len(fits)} {_which(row)} components",
-            140,
-        ),
-        fontsize=FONT + 2,
+def figure_fits(row: dict[str, Any], evidence: dict[str, Any]) -> dict[str, list[Fit]]:
+    """What the headline figure of a rate row draws, from its evidence: ``summary``, the
+    components with a fitted exponent (one row each in the exponent summary); ``panels``,
+    the components with a point to plot (one log-log panel each); ``left_out``, the
+    components with neither (named, with the reason, in the figure's title)."""
+    fits = [fit_from_dict(c) for c in _components(evidence, _role_for(row))]
+    return dict(
+        summary=[f for f in fits if np.isfinite(f.slope)],
+        panels=[f for f in fits if has_points(f)],
+        left_out=[f for f in fits if not np.isfinite(f.slope) and not has_points(f)],
     )
-    axes = np.atleast_1d(bottom.subplots(rows, cols, squeeze=False)).ravel()
-    drawn: set[str] = set()
-    for ax, f in zip(axes, fits, strict=False):
-        drawn |= draw_fit(ax, f)
-    for ax in axes[len(fits) :]:
-        ax.axis("off")
-    shared_legend(bottom, drawn)
+
+
+def carries(text: str, f: Fit) -> bool:
+    """Whether a row's figure text carries the fit ``f``: its name and its exponent (as
+    ``Fit.figure`` prints it, or the words "no exponent")."""
+    value = f"{f.slope:.3g}" if np.isfinite(f.slope) else "no exponent"
+    start = text.find(f.name)
+    while start >= 0:
+        if value in text[start + len(f.name) : start + len(f.name) + 120]:
+            return True
+        start = text.find(f.name, start + 1)
+    return False
+
+
+def _without_exponent(parts: dict[str, list[Fit]]) -> str:
+    drawn = [f for f in parts["panels"] if not np.isfinite(f.slope)]
+    if not drawn:
+        return ""
+    return "points but no exponent (panel only): " + "; ".join(
+        f"{_short(f.name)} ({f.reason})" for f in drawn
+    )
+
+
+def rate_figure(path: Path, row: dict[str, Any], evidence: dict[str, Any]) -> Path | None:
+    """The headline figure of a rate row (:func:`figure_fits`): the exponent summary of its
+    components with an exponent on top, the log-log panels of those with points below
+    (``fitting.draw_fit``: seed means with clipped error bars, the fit with its CI band, the
+    claimed slope, the bound with constant 1); the grid has as many panels as there are
+    components to draw, and the title names the components left out. ``None`` when no
+    component has anything to draw."""
+    parts = figure_fits(row, evidence)
+    summary, panels = parts["summary"], parts["panels"]
+    if not summary and not panels:
+        return None
+    plt = _plt()
+    n_all = len(summary) + len(parts["left_out"]) + sum(not np.isfinite(f.slope) for f in panels)
+    cols = max(1, min(3, len(panels)))
+    rows = int(math.ceil(len(panels) / cols))
+    notes = [t for t in (left_out_text(parts["left_out"]), _without_exponent(parts)) if t]
+    title = _wrap(
+        f"{row['id']}: measured {row['verdict']} (recorded {row['expected']}); "
+        f"the {n_all} {_which(row)} component{'s' if n_all != 1 else ''}",
+        140,
+    )
+    title += "".join("\n" + _wrap(t, 140) for t in notes)
+    n_title = title.count("\n") + 1
+    top_h = (0.55 * len(summary) + 1.6 if summary else 0.0) + 0.25 * n_title
+    bottom_h = 4.4 * rows + 1.0 if panels else 0.0
+    fig = plt.figure(figsize=(15.0, top_h + bottom_h), layout="constrained")
+    if summary and panels:
+        top, bottom = fig.subfigures(2, 1, height_ratios=[top_h, bottom_h], hspace=0.04)
+    else:
+        top = bottom = fig
+    if summary:
+        ax = top.subplots()
+        ax.set_gid("exponents")
+        draw_exponents(ax, summary)
+    top.suptitle(title, fontsize=FONT + 2)
+    if panels:
+        axes = np.atleast_1d(bottom.subplots(rows, cols, squeeze=False)).ravel()
+        drawn: set[str] = set()
+        for ax, f in zip(axes, panels, strict=False):
+            drawn |= draw_fit(ax, f)
+        for ax in axes[len(panels) :]:
+            ax.axis("off")
+        shared_legend(bottom, drawn)
     return save_figure(fig, path)
 
 
 # ----------------------------------------------------------------------------- exact figures
-def _draw_lhs_rhs(ax: Any, lhs: float, rhs: float, what: str, stored: bool) -> None:
+def _draw_lhs_rhs(
+    ax: Any, lhs: float, rhs: float, what: str, stored: bool, sides: Sequence[str] | None = None
+) -> None:
     vals = [lhs, rhs]
-    names = ["lhs", "rhs"]
+    names = (
+        ["lhs", "rhs"]
+        if not sides
+        else [_wrap(f"{k}:\n{v}", 24) for k, v in zip(["lhs", "rhs"], sides, strict=True)]
+    )
     pos = all(v > 0 for v in vals)
     log = pos and max(vals) / min(vals) > 30
     cols = [VERDICT_COLOURS["refuted"] if lhs > rhs else VERDICT_COLOURS["holds"], "#57606a"]
@@ -342,6 +398,7 @@ def exact_figure(path: Path, row: dict[str, Any], details: dict[str, Any]) -> Pa
                 float(details["rhs"]),
                 what,
                 bool(details.get("stored")),
+                details.get("sides"),
             )
             i = 1
         if gaps:
@@ -356,8 +413,11 @@ def headline_figure(
     path: Path, row: dict[str, Any], details: dict[str, Any], evidence: dict[str, Any] | None
 ) -> Path | None:
     """The claim's headline PNG at ``path`` (module docstring), or ``None``."""
-    if row["kind"] == "asymptotic rate" and evidence is not None:
-        return rate_figure(path, row, evidence)
+    if row["kind"] == "asymptotic rate":
+        if evidence is None and details.get("fit") is not None:
+            evidence = {"components": [details["fit"]]}  # a one-fit rate check (checks.eq23)
+        if evidence is not None:
+            return rate_figure(path, row, evidence)
     return exact_figure(path, row, details)
 
 
@@ -388,8 +448,10 @@ def _local_results(out: Path, written: dict[str, str]) -> dict[str, Path]:
 
 
 def _evidence_file(out: Path, evidence: str) -> Path | None:
-    """The file a row's ``evidence`` names, as a path inside ``out`` (copied there), or
-    ``None`` when the evidence is not a file (a description of the search)."""
+    """The file ``evidence`` (one file a row names) as a path inside ``out`` (copied there:
+    a stored counterexample to ``out/counterexamples/``, committed rate evidence to
+    ``out/committed/results/``), or ``None`` when the evidence is not a file (a description
+    of the search)."""
     if not evidence.endswith(".json"):
         return None
     src = Path(evidence)
@@ -399,7 +461,15 @@ def _evidence_file(out: Path, evidence: str) -> Path | None:
     with contextlib.suppress(ValueError):
         src.resolve().relative_to(out)
         return src.resolve()
-    return _copy_into(src, out / "counterexamples" / src.name)
+    from .outputs import PACKAGE
+
+    try:
+        rel = src.resolve().relative_to(PACKAGE)
+    except ValueError:
+        return _copy_into(src, out / "counterexamples" / src.name)
+    if rel.parts[0] != "counterexamples":  # committed rate evidence: DIR/committed/results/...
+        rel = Path("committed") / rel
+    return _copy_into(src, out / rel)
 
 
 # ----------------------------------------------------------------------------- markdown
@@ -565,7 +635,11 @@ def _markdown(out: Path, entries: list[dict[str, Any]], header: dict[str, str]) 
         ]
         if e["evidence_file"] is not None:
             link = _link(out, e["evidence_file"])
-            lines.append(f"- **Evidence**: [`{link}`]({link}) (recorded as `{r['evidence']}`)")
+            line = f"- **Evidence**: [`{link}`]({link})"
+            if e["committed_file"] is not None:
+                c = _link(out, e["committed_file"])
+                line += f" (this run's file); committed: [`{c}`]({c}) (`{e['committed']}`)"
+            lines.append(line)
         else:
             lines.append(f"- **Evidence**: {r['evidence']}")
         if r.get("condition"):
@@ -626,7 +700,13 @@ def write_report(
             local = _local_results(out, details["written"])
             evidence = json.loads(local["evidence"].read_text())
         fig = headline_figure(out / "figures" / f"{row['id']}.png", row, details, evidence)
-        ev_file = local.get("evidence") or _evidence_file(out, row["evidence"])
+        written, committed = evidence_paths(row["evidence"])
+        ev_file = local.get("evidence") or _evidence_file(out, written)
+        committed_file = None if committed is None else _evidence_file(out, committed)
+        if committed_file is not None and committed_file == ev_file:
+            committed_file = None
+        if ev_file is not None and committed is not None:  # the row names files inside DIR
+            row = dict(row, evidence=f"{_link(out, ev_file)}{COMMITTED}{committed})")
         cx = None
         if ev_file is not None and "written" not in details and row["verdict"] == "refuted":
             cx = counterexample_table(ev_file)
@@ -642,6 +722,8 @@ def write_report(
                 png=None if fig is None else _link(out, fig),
                 components_png=_link(out, local["plot"]) if "plot" in local else None,
                 evidence_file=ev_file,
+                committed_file=committed_file,
+                committed=committed,
                 components=comps,
                 counterexample=cx,
             )

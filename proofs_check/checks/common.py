@@ -210,8 +210,13 @@ def store_counterexample(claim_id: str, example: dict[str, Any], meta: dict[str,
     the run's results directory) and return the name the verdict row gives as evidence: the
     stored, tracked file when there is one (the recorded counterexample, which every run
     re-checks), else the file just written."""
+    return _store(claim_id, example, meta)[0]
+
+
+def _store(claim_id: str, example: dict[str, Any], meta: dict[str, Any]) -> tuple[str, str]:
+    """:func:`store_counterexample`'s name and the path written."""
     path = save_counterexample(claim_id, example, meta, counterexample_path(claim_id).parent)
-    return evidence_name(path)
+    return evidence_name(path), str(path)
 
 
 def _shape(ex: dict[str, Any]) -> str:
@@ -240,8 +245,13 @@ def inequality_check(
     *,
     budget: float = 2.0,
     what: str = "lhs <= rhs",
+    sides: tuple[str, str] | None = None,
 ) -> Callable[[], Measurement]:
     """A check function: adversarial search of ``gap`` over ``strategy``.
+
+    ``what``: the inequality ``gap`` tests, as the texts print it; ``sides``: what its two
+    values are (e.g. squared norms, where the gap squares both sides of the printed
+    statement), named beside the numbers in the figure text and on the figure.
 
     No violation: ``holds`` (how many examples, the worst relative gap). A violation: the
     minimal example is written by :func:`store_counterexample` (the tracked
@@ -249,6 +259,12 @@ def inequality_check(
     verdict is ``refuted``.
     """
     register_gap(claim_id, gap)
+    named = {} if sides is None else {"sides": list(sides)}
+
+    def violation(lhs: float, rhs: float) -> str:
+        if sides is None:
+            return f"lhs = {lhs:.6g} > rhs = {rhs:.6g}"
+        return f"lhs {sides[0]} = {lhs:.6g} > rhs {sides[1]} = {rhs:.6g}"
 
     def check() -> Measurement:
         res = adversarial_search(
@@ -266,12 +282,12 @@ def inequality_check(
                     cex, lhs, rhs, how = found["violation"], found["lhs"], found["rhs"], "targeted"
                 else:
                     cex, lhs, rhs, how = found.counterexample, found.lhs, found.rhs, "S<=20"
-                evidence = store_counterexample(
+                evidence, written = _store(
                     claim_id, cex, {"lhs": lhs, "rhs": rhs, "inequality": what, "found_by": how}
                 )
                 return Measurement(
                     "refuted",
-                    f"lhs = {lhs:.6g} > rhs = {rhs:.6g} on {_shape(cex)} (found by the {how} "
+                    f"{violation(lhs, rhs)} on {_shape(cex)} (found by the {how} "
                     f"search after {res.n_examples} small examples)",
                     evidence,
                     {
@@ -280,6 +296,8 @@ def inequality_check(
                         "n_examples": res.n_examples,
                         "inequality": what,
                         "gaps": res.gaps,
+                        "counterexample_written": written,
+                        **named,
                     },
                 )
         if not res.violated:
@@ -288,7 +306,7 @@ def inequality_check(
                 lhs, rhs = stored
                 return Measurement(
                     "refuted",
-                    f"stored counterexample re-checked: lhs = {lhs:.6g} > rhs = {rhs:.6g}; "
+                    f"stored counterexample re-checked: {violation(lhs, rhs)}; "
                     f"this run's search found no new one in {res.n_examples} examples",
                     rel_path(COUNTEREXAMPLE_DIR / f"{claim_id}.json"),
                     {
@@ -298,6 +316,7 @@ def inequality_check(
                         "stored": True,
                         "inequality": what,
                         "gaps": res.gaps,
+                        **named,
                     },
                 )
             extra, details = "", {}
@@ -331,12 +350,12 @@ def inequality_check(
                     **details,
                 },
             )
-        evidence = store_counterexample(
+        evidence, written = _store(
             claim_id, res.counterexample, {"lhs": res.lhs, "rhs": res.rhs, "inequality": what}
         )
         return Measurement(
             "refuted",
-            f"lhs = {res.lhs:.6g} > rhs = {res.rhs:.6g} on {_shape(res.counterexample)} "
+            f"{violation(res.lhs, res.rhs)} on {_shape(res.counterexample)} "
             f"(minimal, after {res.n_examples} examples)",
             evidence,
             {
@@ -345,6 +364,8 @@ def inequality_check(
                 "n_examples": res.n_examples,
                 "inequality": what,
                 "gaps": res.gaps,
+                "counterexample_written": written,
+                **named,
             },
         )
 

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 
 from ..claims import CLAIMS
 from ..engine import map_tasks
+from ..outputs import evidence_row
 from . import alg, corrected, eq23, lexi, steps
 from .common import Measurement, comparator_setting, inequality_check, lemma_setting
 from .definitions import measure_cmdp_as_lexicographic
@@ -50,7 +51,13 @@ CHECKS: dict[str, Check] = dict(
         # ------------------------------------------------------------------ lemma_1
         _search("lemma1.contraction", lemma_setting(two_q=True), steps.gap_contraction),
         _search("lemma1.eq19", lemma_setting(), steps.gap_eq19),
-        _search("lemma1.eq20", lemma_setting(), steps.gap_eq20),
+        _search(
+            "lemma1.eq20",
+            lemma_setting(),
+            steps.gap_eq20,
+            what="||T Q_hat - Q_hat||_inf^2 <= C E_{d^{pi_b}}[(T Q_hat - Q_hat)^2] (eq_20 squared)",
+            sides=("||T Q_hat - Q_hat||_inf^2", "C E_{d^{pi_b}}[(T Q_hat - Q_hat)^2]"),
+        ),
         _search("lemma1.eq20_corrected", lemma_setting(), steps.gap_eq20_corrected),
         _search(
             "lemma1.uniform_convergence",
@@ -208,6 +215,15 @@ def measure(claim_id: str) -> Measurement:
     return CHECKS[claim_id]()
 
 
+def _row_evidence(m: Measurement) -> str:
+    """The row's ``evidence``: the file this run wrote with the committed one beside it
+    (``outputs.evidence_row``), or the measurement's own text when it wrote no file."""
+    written = (m.details.get("written") or {}).get("evidence") or m.details.get(
+        "counterexample_written"
+    )
+    return m.evidence if written is None else evidence_row(written, m.evidence)
+
+
 def measurements(
     ids: Sequence[str] | None = None,
     *,
@@ -243,7 +259,7 @@ def measurements(
             "verdict": m.verdict,
             "expected": c.expected,
             "figure": m.figure,
-            "evidence": m.evidence,
+            "evidence": _row_evidence(m),
             "condition": c.condition,
             # the paper's prediction (rate entries: proofs_check.rates.predictions), apart
             # from ``expected`` (the regression snapshot)
