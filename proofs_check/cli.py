@@ -641,7 +641,7 @@ def cmd_counterexamples(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- parser
-EXPERIMENTS = ("figure3", "figure4", "table")
+EXPERIMENTS = ("figure3", "figure4", "table", "iteration_curve")
 """The modules of ``proofs_check.experiments`` that ``lexisafe experiment`` runs."""
 
 
@@ -804,7 +804,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     x = sub.add_parser(
         "experiment",
-        help="the paper's experiments on exact ground truth (figure3, figure4, table)",
+        help="the paper's experiments on exact ground truth (figure3, figure4, table), and "
+        "the printed recipe's curve over its iteration count at infinite data (iteration_curve)",
     )
     x.add_argument("name", choices=EXPERIMENTS, help="which experiment")
     x.add_argument("args", nargs=argparse.REMAINDER, help="its options (NAME --help)")

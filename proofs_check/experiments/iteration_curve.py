@@ -157,7 +157,7 @@ def run(size: str, seed: int) -> dict[str, Any]:
             )  # fmt: skip
         out.append(rec)
     return dict(
-        sizes=sz,
+        size_parameters=sz,
         both_tol=BOTH_TOL,
         instance="proofs_check.rates.deep ci garnet, uniform behaviour, true model",
         runs=out,
