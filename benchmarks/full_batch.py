@@ -95,6 +95,7 @@ def main(argv=None) -> int:
     p.add_argument("--converge-N", type=int, default=5000)
     p.add_argument("--max-steps", type=int, default=10_000)
     p.add_argument("--regimes", nargs="+", default=list(deep.REGIMES))
+    p.add_argument("--no-converge", action="store_true", help="time per update only")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -115,7 +116,7 @@ def main(argv=None) -> int:
                     dict(regime=regime, N=N, batch=label, rows=rows, ms=1e3 * sec)
                 )
     print(f"\nupdates to converge (StoppingRule defaults, exact J), |D| = {a.converge_N}")
-    for regime in a.regimes:
+    for regime in a.regimes if not a.no_converge else ():
         for full in (False, True):
             r = steps_to_converge(regime, a.converge_N, full, a.max_steps)
             label = "full" if full else "minibatch"

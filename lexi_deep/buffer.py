@@ -386,31 +386,37 @@ class ReplayBuffer:
         over every field (features, action, reward, costs, next features, done).
         """
         if self._compressed is None:
-            act = self.act.reshape(len(self), -1).to(torch.float64)
-            rows = torch.cat(
-                [
-                    self.obs.double(),
-                    act,
-                    self.rew[:, None].double(),
-                    self.cost.double(),
-                    self.next_obs.double(),
-                    self.not_done[:, None].double(),
-                ],
-                dim=1,
-            ).cpu()
-            uniq, inverse, counts = np.unique(
-                rows.numpy(), axis=0, return_inverse=True, return_counts=True
-            )
-            inverse = np.asarray(inverse).reshape(-1)
-            first = np.full(len(uniq), len(self), dtype=np.int64)
-            np.minimum.at(first, inverse, np.arange(len(self)))
-            self._compressed = (
-                torch.as_tensor(first, device=self.device),
-                torch.as_tensor(counts / counts.sum(), dtype=torch.float32, device=self.device),
-            )
+            self._compressed = self.distinct_rows(0, len(self))
         idx, w = self._compressed
         batch = self.take(idx.expand(n_agents, -1))
         return batch._replace(weight=w.expand(n_agents, -1))
+
+    def distinct_rows(self, lo: int, hi: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The distinct rows among rows ``lo..hi-1``: ``(index of each one's first
+        occurrence, its frequency count / (hi - lo))``, in the rows' sorted order."""
+        sl = slice(lo, hi)
+        act = self.act[sl].reshape(hi - lo, -1).to(torch.float64)
+        rows = torch.cat(
+            [
+                self.obs[sl].double(),
+                act,
+                self.rew[sl, None].double(),
+                self.cost[sl].double(),
+                self.next_obs[sl].double(),
+                self.not_done[sl, None].double(),
+            ],
+            dim=1,
+        ).cpu()
+        uniq, inverse, counts = np.unique(
+            rows.numpy(), axis=0, return_inverse=True, return_counts=True
+        )
+        inverse = np.asarray(inverse).reshape(-1)
+        first = np.full(len(uniq), hi - lo, dtype=np.int64)
+        np.minimum.at(first, inverse, np.arange(hi - lo))
+        return (
+            torch.as_tensor(first + lo, device=self.device),
+            torch.as_tensor(counts / counts.sum(), dtype=torch.float32, device=self.device),
+        )
 
     @property
     def n_distinct(self) -> int:

@@ -128,11 +128,13 @@ class ConvergenceMonitor:
         self.losses: dict[str, deque[tuple[int, float]]] = {}
         self.changes: dict[str, float] = {}
         self.met = False
+        self.agent_converged = np.zeros(trainer.config.n_agents, bool)
+        """Per agent, whether its policy and multipliers met the rule at the last check (the
+        critic losses, logged as means over the agents, are tested for all at once)."""
         policy = trainer.policy
         self.discrete = bool(getattr(policy, "discrete", False))
         if cmdp is None:
-            obs = buffer.compressed(1).obs[0]
-            obs = torch.unique(obs, dim=0)[:MAX_PROBE_STATES]
+            obs = torch.unique(buffer.obs, dim=0)[:MAX_PROBE_STATES]
             G = trainer.config.n_agents
             self.probe = obs.expand(G, *obs.shape).contiguous()
         else:
@@ -201,32 +203,33 @@ class ConvergenceMonitor:
         final = all(bool(old["final_phase"]) for _, old in self.snapshots)
         ch["final_phase"] = float(final)
         ok = ok and final
+        agent_ok = np.full(self.trainer.config.n_agents, bool(ok))
         for key, value in now.items():
             if key == "final_phase":
                 continue
-            dist = max(float(np.max(np.abs(value - old[key]))) for _, old in self.snapshots)
+            # each agent's largest change over the window (agents lead every snapshot array)
+            diffs = [np.abs(value - old[key]) for _, old in self.snapshots]
             if key == "lambda":
-                rel = max(
-                    float(np.max(np.abs(value - old[key]) / np.maximum(1.0, np.abs(value))))
-                    for _, old in self.snapshots
-                )
-                ch["lambda_change"] = rel
-                ok = ok and rel <= rule.tol_lambda
-            else:
-                ch["policy_change"] = dist
-                ok = ok and dist <= rule.tol_policy
+                diffs = [d / np.maximum(1.0, np.abs(value)) for d in diffs]
+            per_agent = np.max([d.reshape(len(d), -1).max(axis=1, initial=0.0) for d in diffs], 0)
+            tol = rule.tol_lambda if key == "lambda" else rule.tol_policy
+            ch[f"{key}_change"] = float(per_agent.max())
+            agent_ok &= per_agent <= tol
+            ok = ok and bool((per_agent <= tol).all())
         half = step - rule.window / 2
         for k, d in self.losses.items():
             first = [v for s, v in d if s <= half]
             second = [v for s, v in d if s > half]
             if not first or not second:
-                ok = False
+                ok, agent_ok = False, agent_ok & False
                 continue
             m1, m2 = float(np.mean(first)), float(np.mean(second))
             rel = abs(m2 - m1) / (abs(m1) + rule.loss_atol)
             ch[f"{k}_change"] = rel
-            ok = ok and abs(m2 - m1) <= rule.tol_loss * abs(m1) + rule.loss_atol
+            plateau = abs(m2 - m1) <= rule.tol_loss * abs(m1) + rule.loss_atol
+            ok, agent_ok = ok and plateau, agent_ok & plateau
         self.changes, self.met = ch, bool(ok)
+        self.agent_converged = agent_ok
         return self.met
 
     # -- resume -------------------------------------------------------------------------
@@ -239,6 +242,7 @@ class ConvergenceMonitor:
             "losses": {k: list(d) for k, d in self.losses.items()},
             "changes": dict(self.changes),
             "met": self.met,
+            "agent_converged": torch.as_tensor(self.agent_converged),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -247,6 +251,7 @@ class ConvergenceMonitor:
         for s, snap in state["snapshots"]:
             self.snapshots.append((int(s), {k: v.numpy() for k, v in snap.items()}))
         self.changes, self.met = dict(state["changes"]), bool(state["met"])
+        self.agent_converged = state["agent_converged"].numpy().astype(bool)
         self.losses = {
             k: deque((int(s), float(v)) for s, v in d) for k, d in state["losses"].items()
         }

@@ -370,6 +370,10 @@ class LexiSafeTrainer(IQLTrainer):
         self.init_w: torch.Tensor | None = None
         self.held = torch.zeros(K, dtype=torch.bool, device=self.device)
         self.b = self.kappa.expand(G, K).clone()
+        self.safe_policy_state: dict[str, torch.Tensor] | None = None
+        """The sequential schedule: the policy's parameters when the last cost phase ends
+        (pi_safe, the policy Theorem 1 bounds); None before that and in the interleaved
+        schedule, which has no end of a safety phase."""
 
     # -- corrected recipe: closed-loop critics, temperature, held stages -----------------
     def set_initial_states(self, obs: Any, weights: Any = None) -> None:
@@ -554,6 +558,10 @@ class LexiSafeTrainer(IQLTrainer):
                     )
                     self.held[i] = True
                 self.phase, self.phase_step = self.phase + 1, 0
+                if self.phase == self.K:  # the safety phases are over: pi_safe
+                    self.safe_policy_state = {
+                        k: v.detach().clone() for k, v in self.policy.state_dict().items()
+                    }
         else:
             info["policy_loss_reward"] = self._reward_phase(batch, adv)
             self.phase_step += 1
@@ -582,6 +590,8 @@ class LexiSafeTrainer(IQLTrainer):
             state.update(fqe=self.fqe.state_dict(), fqe_opt=self.fqe_opt.state_dict())
         if self.config.hold_slack is not None:
             state.update(held=self.held.clone(), b=self.b.clone())
+        if self.safe_policy_state is not None:
+            state.update(safe_policy=self.safe_policy_state)
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -598,6 +608,10 @@ class LexiSafeTrainer(IQLTrainer):
         if self.config.hold_slack is not None:
             self.held = state["held"].to(self.device, copy=True)
             self.b = state["b"].to(self.device, copy=True)
+        safe = state.get("safe_policy")
+        self.safe_policy_state = (
+            None if safe is None else {k: v.to(self.device, copy=True) for k, v in safe.items()}
+        )
 
 
 def initial_state_rows(dataset: Any) -> np.ndarray:

@@ -62,6 +62,9 @@ class TrainResult:
     changes: dict[str, float] = field(default_factory=dict)
     """With a stopping rule: the last measured changes (``policy_change``,
     ``lambda_change``, each ``<loss>_change``; ``lexi_deep.convergence``)."""
+    agent_converged: list[bool] | None = None
+    """With a stopping rule: per agent, whether its policy and multipliers met the rule at
+    the last check (the run stops when every agent's has)."""
 
 
 def sampling_generator(seed: int) -> torch.Generator:
@@ -534,6 +537,7 @@ def train(
                 monitor.check(result.steps)  # the changes at the end of the budget
             result.converged = bool(met)
             result.changes = dict(monitor.changes)
+            result.agent_converged = [bool(x) for x in monitor.agent_converged]
             summary = {"step": result.steps, "converged": result.converged, **result.changes}
             log.info("stopping rule: %s", summary)
             if metrics_file is not None:

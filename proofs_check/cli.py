@@ -208,6 +208,17 @@ def _set_outputs(args: argparse.Namespace) -> None:
         os.environ[RESULTS_ENV] = str(Path(args.results).resolve())
 
 
+#: Loggers whose INFO records are a long claim's inner steps (sweep points, training runs).
+INNER_PROGRESS = ("proofs_check.rates",)
+
+
+def _inner_progress(on: bool) -> None:
+    """Show the inner steps of long claims (``INNER_PROGRESS`` at INFO) on stderr."""
+    if on:
+        for name in INNER_PROGRESS:
+            logging.getLogger(name).setLevel(logging.INFO)
+
+
 def cmd_verdicts(args: argparse.Namespace) -> int:
     if args.profile:
         os.environ["LEXISAFE_PROFILE"] = args.profile
@@ -220,6 +231,7 @@ def cmd_verdicts(args: argparse.Namespace) -> int:
         for c in CLAIMS:
             print(f"{c.id:36s} {c.label}")
         return 0
+    _inner_progress(not args.quiet)
     rows = verdicts(
         args.claim or None,
         progress=not args.quiet,
@@ -241,6 +253,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from .report import write_report
 
     _check_claims(args.claim)
+    _inner_progress(not args.quiet)
     rows = write_report(
         Path(args.out),
         claims=args.claim or None,

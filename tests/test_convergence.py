@@ -115,3 +115,30 @@ def test_the_metrics_file_ends_with_the_rules_verdict(tmp_path):
 def test_the_rule_is_checked(kw, match):
     with pytest.raises(ValueError, match=match):
         StoppingRule(**kw)
+
+
+def test_each_agent_of_a_batched_run_gets_its_own_flag():
+    """Agent 0's thresholds are met (its multipliers settle), agent 1's are not (its lambda
+    drifts): the run is not converged, agent 0 is and agent 1 is not."""
+    cfg = dataclasses.replace(
+        FEASIBLE, n_agents=2, agent_kappa=(9.0, 9.0, 0.5, 0.5), lambda_lr=0.1
+    )
+    run = _run(cfg, 3000, check_kappa=False)
+    assert run.converged is False and run.steps == 3000
+    assert run.agent_converged == [True, False]
+
+
+def test_pi_safe_is_the_policy_when_the_safety_phases_end():
+    """Sequential schedule, two cost phases of 3 steps: pi_safe is the policy after step 6
+    (the reward phase changes the policy after it); the interleaved schedule has none."""
+    cfg = dataclasses.replace(BASE, schedule="sequential", phase_steps=3, kappa=(-9.0, -9.0))
+    at_end = train(cfg, DATA, 6, progress=False, check_kappa=False).trainer
+    later = train(cfg, DATA, 9, progress=False, check_kappa=False).trainer
+    assert later.safe_policy_state is not None
+    for k, v in at_end.policy.state_dict().items():
+        assert torch.equal(later.safe_policy_state[k], v)
+    moved = any(not torch.equal(later.policy.state_dict()[k], v)
+                for k, v in later.safe_policy_state.items())  # fmt: skip
+    assert moved  # control: the final policy is another one
+    inter = train(BASE, DATA, 6, progress=False, check_kappa=False).trainer
+    assert inter.safe_policy_state is None

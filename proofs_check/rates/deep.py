@@ -25,8 +25,10 @@ The procedure, fixed before it was run:
   lambda_lr = 1e-4 -- with the network and optimiser sizes of ``net``; ``"corrected"``:
   ``LexiSafeConfig.corrected()`` with the closed-loop estimate from ``d0``):
   - *deep*: every (seed, sweep point) of a K is one agent of one batched ``lexi_deep.train``
-    run (agent ``g`` samples its minibatches from its own dataset only: :class:`BlockBuffer`),
-    ``steps`` updates; its final categorical policy is read as a table;
+    run, trained **full batch** on its own dataset compressed to its distinct rows
+    (:class:`BlockBuffer`; the exact empirical loss), until the stopping rule ``STOP`` is met
+    by every agent or ``steps`` updates have run; each agent records whether it met the rule
+    (``converged``); its final categorical policy is read as a table;
   - *tabular, same data*: the exact algorithm on the dataset's empirical model with the
     empirical behaviour policy (paper: ``lexisafe_tabular`` closed form, the same number of
     iterations and ``lambda_lr`` as the deep run; corrected: ``lexisafe_corrected_tabular``,
@@ -39,13 +41,15 @@ The procedure, fixed before it was run:
   ``q(deep) = bias + estimation + approximation`` exactly, with ``bias = q(tabular, true
   model)``, ``estimation = q(tabular, empirical) - bias``, ``approximation = q(deep) -
   q(tabular, empirical)``.
-* **Regression gate** (fixed before measuring): at the smallest ``|D|`` the seed mean of
-  ``max(|J_r(deep) - J_r(tab)|, max_j |J_cj(deep) - J_cj(tab)|)`` divided by the value scale
-  ``max(r_max, c_max)/(1-gamma)`` must be ``<= regression_tol`` (0.05, the tolerance of
-  ``tests/test_deep_corrected.py``). A regime that fails it has its approximation term
-  reported as not trusted (the total is measured directly either way); the same ratio is
-  read at every point of the C and T sweeps (``approximation_trusted``).
-* **Fits and verdicts** (``fitting``, rule v2, with the multiplicity allowance): the seed
+* **The gate at every point**: per seed and point, ``max(|J_r(deep) - J_r(tab)|, max_j
+  |J_cj(deep) - J_cj(tab)|)`` over the value scale ``max(r_max, c_max)/(1-gamma)`` must be
+  ``<= regression_tol`` (0.02). A point is *usable* when every seed's run converged and is
+  within the gate; the others are left out of every fit and named (``left_out``); a fit with
+  fewer than ``MIN_POINTS`` usable points is inconclusive: it cannot decide. The paper
+  regime's multiplier drifts open loop (``alg.lambda_update``), so its runs never meet
+  ``STOP`` and its fits are inconclusive by this rule; its curve over the iteration count at
+  infinite data is ``proofs_check.experiments.iteration_curve``.
+* **Fits and verdicts** (``fitting``'s rule, with the multiplicity allowance): the seed
   mean of the violation (theorem_1) / suboptimality (theorem_2) of the deep policy against
   ``|D|`` (claimed -1/2; floor rule on), against ``C`` (claimed +1/2) and against ``T``
   (claimed +2) at the sweeps' fixed ``|D|`` (the bound's ``sqrt(C) T^2``); theorem_3:
@@ -58,7 +62,9 @@ The procedure, fixed before it was run:
 
 from __future__ import annotations
 
+import copy
 import functools
+import logging
 import time
 from typing import Any
 
@@ -82,6 +88,20 @@ from .sweeps import DEEP_PROFILES
 __all__ = ["DEEP_PROFILES", "BlockBuffer", "deep_sweep", "REGIMES"]
 
 REGIMES = ("paper", "corrected")
+
+log = logging.getLogger(__name__)
+
+
+#: The stopping rule of every deep run (``lexi_deep.convergence.StoppingRule``'s fields: the
+#: policy's probabilities on the data's states and each multiplier within 1e-3 over a window
+#: of 1000 updates, checked every 100, each critic loss's half-window means within 1e-2).
+STOP = dict(window=1000, check_every=100, tol_policy=1e-3, tol_lambda=1e-3, tol_loss=1e-2)
+
+#: Updates between two progress lines of a deep run (when INFO logging is on).
+PROGRESS_EVERY = 200
+
+#: Fewest usable points (converged and within the gate at every seed) a fit rests on.
+MIN_POINTS = 3
 
 
 def _block_buffer_class():
@@ -110,6 +130,26 @@ def _block_buffer_class():
             u = torch.rand((n_agents, batch_size), generator=generator, dtype=torch.float64)
             off = (u * self.block_size[:, None]).long().clamp_max(self.block_size[:, None] - 1)
             return self.take((self.block_start[:, None] + off).to(self.device))
+
+        def compressed(self, n_agents: int = 1):
+            """Agent ``g``'s full batch is block ``g``'s distinct rows with their
+            frequencies, padded to the largest block's count with weight-0 copies of its
+            first row (``ReplayBuffer.compressed`` per block)."""
+            import torch
+
+            if n_agents != self.block_size.numel():
+                raise ValueError(
+                    f"n_agents = {n_agents}: the buffer has {self.block_size.numel()} blocks"
+                )
+            if self._compressed is None:
+                spans = zip(self.block_start.tolist(), self.block_size.tolist(), strict=True)
+                parts = [self.distinct_rows(a, a + n) for a, n in spans]
+                width = max(len(i) for i, _ in parts)
+                idx = torch.stack([torch.cat([i, i[:1].expand(width - len(i))]) for i, _ in parts])
+                w = torch.stack([torch.cat([x, x.new_zeros(width - len(x))]) for _, x in parts])
+                self._compressed = (idx, w)
+            idx, w = self._compressed
+            return self.take(idx)._replace(weight=w)
 
     return _BlockBuffer
 
@@ -180,6 +220,7 @@ def _config(regime: str, m: Any, prof: dict[str, Any], n_agents: int, agent_mode
     if agent_models is not None:  # agents on models of other horizons (the T sweep)
         kw["agent_gamma"] = tuple(float(a.gamma) for a in agent_models)
         kw["agent_kappa"] = tuple(float(k) for a in agent_models for k in a.kappa)
+    kw["full_batch"] = True  # every update on each agent's compressed dataset (exact loss)
     if regime == "paper":
         return LexiSafeConfig(**kw)
     return LexiSafeConfig.corrected(**kw, **prof["corrected"])
@@ -192,10 +233,12 @@ def _tabular(regime: str, M: Any, pib: np.ndarray, steps: int) -> np.ndarray:
     return np.asarray(lexisafe_corrected_tabular(M, pib, M.kappa).policy)
 
 
-def _deep_policies(regime, m, blocks, prof, agent_models=None) -> tuple[list[np.ndarray], float]:
+def _deep_policies(regime, m, blocks, prof, agent_models=None) -> tuple[list[np.ndarray], dict]:
+    """The final policy table of each agent, and the run's record: seconds, steps used, the
+    stopping rule's per-agent flags and last changes (``STOP``)."""
     import torch
 
-    from lexi_deep import policy_table, train
+    from lexi_deep import StoppingRule, policy_table, train
 
     torch.set_num_threads(1)
     cfg = _config(regime, m, prof, len(blocks), agent_models)
@@ -204,10 +247,26 @@ def _deep_policies(regime, m, blocks, prof, agent_models=None) -> tuple[list[np.
     kw = {}
     if cfg.cost_estimate == "policy":  # iid rows have no trajectory starts: J_c from d0
         kw = dict(initial_states=np.eye(m.S, dtype=np.float32), initial_weights=m.d0)
-    res = train(cfg, None, prof["steps"][regime], buffer=buf, progress=False, check_kappa=False,
-                log_every=10**9, **kw)  # fmt: skip
+    log.info("deep %s K=%d: training %d agents, at most %d updates", regime, m.K, len(blocks),
+             prof["steps"][regime])  # fmt: skip
+    shown = log.isEnabledFor(logging.INFO)  # a labelled line every PROGRESS_EVERY updates
+    res = train(cfg, None, prof["steps"][regime], buffer=buf, progress=shown, check_kappa=False,
+                log_every=PROGRESS_EVERY if shown else 10**9, stop=StoppingRule(**STOP),
+                **kw)  # fmt: skip
     pols = [policy_table(res.trainer, m.S, agent=g) for g in range(len(blocks))]
-    return pols, time.perf_counter() - t0
+    safe_state = getattr(res.trainer, "safe_policy_state", None)
+    safe = None
+    if safe_state is not None:  # pi_safe: the policy when the safety phases ended
+        pol = copy.deepcopy(res.trainer.policy)
+        pol.load_state_dict(safe_state)
+        safe = [policy_table(pol, m.S, agent=g) for g in range(len(blocks))]
+    run = dict(seconds=time.perf_counter() - t0, steps=res.steps, budget=prof["steps"][regime],
+               converged=res.converged, agent_converged=res.agent_converged,
+               changes=res.changes, safe_policies=safe)  # fmt: skip
+    log.info("deep %s K=%d: %d agents, %d of %d updates, converged %s (%d of %d agents), %s",
+             regime, m.K, len(blocks), res.steps, prof["steps"][regime], res.converged,
+             sum(res.agent_converged), len(blocks), res.changes)  # fmt: skip
+    return pols, run
 
 
 def _member(m: Any, full: Any, pi_star: np.ndarray, C: float, n: int, key: tuple, seeds: int):
@@ -262,7 +321,7 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
     ``rows`` (one per regime, K, sweep point and seed; ``sweep`` is ``"D"``, ``"C"`` or
     ``"T"``), ``optimum`` and ``infinite`` (per K, the |D| sweep's), ``C_sweep`` and
     ``T_sweep`` (their knob values, optima and infinite-data terms), the regression gate,
-    timings. ``regimes``: a subset of :data:`REGIMES` (``deep_budget`` runs one)."""
+    timings. ``regimes``: a subset of :data:`REGIMES`."""
     prof = DEEP_PROFILES[profile]
     t_start = time.perf_counter()
     models, base, raw = _models(prof)
@@ -278,7 +337,7 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
     c_family = _c_family(models[K1], base, prof)
     t_family = _t_family(raw, K1, prof)
     rows: list[dict[str, Any]] = []
-    optimum, infinite, seconds = {}, {}, {}
+    optimum, infinite, seconds, runs = {}, {}, {}, {}
     knob_infinite: dict[str, dict[str, list]] = {"C": {}, "T": {}}
     for K, m in models.items():
         opt = optimum[K] = _optimum(m, pib)
@@ -308,8 +367,10 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
                         pi_f = _tabular(regime, fam["model"], fam["pi_b"], steps)
                         fam["infinite"] = _terms(fam["model"], pi_f, fam["optimum"])
                     knob_infinite[sweep][regime] = [fam["infinite"] for fam in fams]
-            deep, sec = _deep_policies(regime, m, blocks, prof, agent_models)
-            seconds[f"deep {regime} K={K}"] = sec
+            deep, run = _deep_policies(regime, m, blocks, prof, agent_models)
+            seconds[f"deep {regime} K={K}"] = run.pop("seconds")
+            skip = ("agent_converged", "safe_policies")
+            runs[f"{regime} K={K}"] = {k: v for k, v in run.items() if k not in skip}
             t0 = time.perf_counter()
             for g, ((sweep, s, n, pt), emp) in enumerate(zip(points, emps, strict=True)):
                 mg, o, inf_g = pt["model"], pt["optimum"], pt["infinite"]
@@ -318,10 +379,15 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
                 tab = _terms(mg, _tabular(regime, M, emp.pi_b_hat, steps), o)
                 dp = _terms(mg, deep[g], o)
                 row = dict(regime=regime, K=K, sweep=sweep, seed=s, N=n, C=o["C_opt"],
-                           T=1.0 / (1.0 - mg.gamma),
-                           unseen_pairs=int(emp.unseen.sum()))  # fmt: skip
+                           T=1.0 / (1.0 - mg.gamma), unseen_pairs=int(emp.unseen.sum()),
+                           steps=run["steps"],
+                           converged=bool(run["agent_converged"][g]))  # fmt: skip
                 for who, t in (("deep", dp), ("tab", tab), ("inf", inf_g)):
                     row.update({f"{who}_{k}": v for k, v in t.items()})
+                if run["safe_policies"] is not None:  # Theorem 1's policy, pi_safe
+                    ts = _terms(mg, run["safe_policies"][g], o)
+                    row["deep_safe_violation"] = ts["violation"]
+                    row["deep_safe_excess"] = ts["excess"]
                 # the exact decomposition of each linear term (module docstring)
                 lin = lambda t: [t["subopt"], *t["excess"]]  # noqa: E731
                 row["bias"] = lin(inf_g)
@@ -334,19 +400,24 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
                 row["deep_vs_tab_over_scale"] = (
                     row["deep_vs_tab"] * (1.0 - mg.gamma) / max(base.r_max, base.c_max)
                 )
+                row["gate"] = bool(row["deep_vs_tab_over_scale"] <= prof["regression_tol"])
+                row["usable"] = row["converged"] and row["gate"]
                 rows.append(row)
             seconds[f"tabular {regime} K={K}"] = time.perf_counter() - t0
     scale = max(base.r_max, base.c_max) / (1 - base.gamma)
     gate = {}
     for regime in regimes:
         for K in models:
-            d = [r["deep_vs_tab"] for r in rows if r["regime"] == regime and r["K"] == K
-                 and r["sweep"] == "D" and r["N"] == N[0]]  # fmt: skip
-            v = float(np.mean(d)) / scale
+            rs = [r for r in rows if r["regime"] == regime and r["K"] == K]
+            worst = max(rs, key=lambda r: r["deep_vs_tab_over_scale"])
             gate[f"{regime} K={K}"] = dict(
-                mean_over_scale=v,
+                max_over_scale=float(worst["deep_vs_tab_over_scale"]),
                 tol=prof["regression_tol"],
-                passed=bool(v <= prof["regression_tol"]),
+                rows=len(rs),
+                within=sum(r["gate"] for r in rs),
+                converged=sum(r["converged"] for r in rs),
+                usable=sum(r["usable"] for r in rs),
+                passed=all(r["usable"] for r in rs),
             )
     return dict(
         profile=profile,
@@ -376,6 +447,8 @@ def deep_sweep(profile: str, regimes: tuple[str, ...] = REGIMES) -> dict[str, An
             infinite=knob_infinite["T"],
         ),
         regression=gate,
+        runs=runs,
+        stop=dict(STOP),
         value_scale=scale,
         S=S,
         A=A,
@@ -395,6 +468,45 @@ def _array(sw: dict[str, Any], regime: str, K: int, fn) -> np.ndarray:
     return out
 
 
+def _usable(sw: dict[str, Any], regime: str, select) -> dict[float, bool]:
+    """Per point (its knob value) of the rows ``select(row)`` picks: whether every seed's run
+    converged by ``STOP`` and is within ``regression_tol`` of the value scale of the exact
+    tabular algorithm on the same data (``row["usable"]``)."""
+    out: dict[float, bool] = {}
+    for x, r in select(sw):
+        out[x] = out.get(x, True) and bool(r.get("usable", True))
+    return out
+
+
+def _fit_usable(x, Y, usable, claimed, *, name, knob, bound=None, extra=None, fit=None):
+    """``fit_exponent`` (or ``fit(x, Y)``) on the points whose runs are usable
+    (:func:`_usable`); the others are left out and named in ``extra["left_out"]``. With fewer
+    than ``MIN_POINTS`` usable points the fit is inconclusive: it cannot decide."""
+    from .fitting import Fit, fit_exponent
+
+    x = np.asarray(x, float)
+    keep = np.array([usable.get(float(v), True) for v in x])
+    left = [float(v) for v in x[~keep]]
+    extra = dict(extra or {}, left_out=left, usable_points=int(keep.sum()), points=int(x.size))
+    if keep.sum() < MIN_POINTS:
+        nan2 = (float("nan"), float("nan"))
+        why = (f"{len(left)} of {x.size} points not converged or outside the deep-vs-tabular "
+               f"gate (left out: {knob} = {', '.join(f'{v:g}' for v in left)}); "
+               f"{int(keep.sum())} usable < {MIN_POINTS}")  # fmt: skip
+        return Fit(name, knob, claimed, float("nan"), nan2, "inconclusive", why,
+                   x[keep].tolist(), [], [], extra=extra)  # fmt: skip
+    b = None if bound is None else np.asarray(bound, float)[keep]
+    if fit is not None:
+        return fit(x[keep], np.asarray(Y)[:, keep], extra)
+    return fit_exponent(x[keep], np.asarray(Y)[:, keep], claimed, name=name, knob=knob,
+                        bound=b, extra=extra)  # fmt: skip
+
+
+def _D_points(regime: str, K: int):
+    return lambda sw: [(float(r["N"]), r) for r in sw["rows"]
+                       if r["regime"] == regime and r["K"] == K and r["sweep"] == "D"]  # fmt: skip
+
+
 def _bound(sw: dict[str, Any], K: int) -> np.ndarray:
     """The bound with constant 1, ``sqrt(C) T^2 sqrt(S A / |D|)`` (the tabular class's
     pseudo-dimension ``S A`` for ``d_theta L log d_theta``; ``r_max = c_max = 1``)."""
@@ -407,19 +519,22 @@ _LEARNER = {"deep": "deep LexiSafe", "tab": "tabular LexiSafe, same data"}
 
 _QUANTITY = {
     "violation": lambda r, who="deep": r[f"{who}_violation"],
+    # Theorem 1's pi_safe (the policy when the safety phases end) where the schedule has
+    # one (sequential), else the final policy (interleaved: no end of a safety phase)
+    "safe_violation": lambda r, who="deep": r.get(f"{who}_safe_violation", r[f"{who}_violation"]),
     "suboptimality": lambda r, who="deep": max(0.0, r[f"{who}_subopt"]),
     "max": lambda r, who="deep": max(r[f"{who}_violation"], max(0.0, r[f"{who}_subopt"])),
 }
 
 
 def _fit_D(sw, regime, K, q, who="deep"):
-    from .fitting import fit_exponent
 
     Y = _array(sw, regime, K, lambda r: _QUANTITY[q](r, who))
     label = _LEARNER[who]
-    return fit_exponent(
-        np.asarray(sw["N"], float),
+    return _fit_usable(
+        sw["N"],
         Y,
+        _usable(sw, regime, _D_points(regime, K)) if who == "deep" else {},
         -0.5,
         name=f"{regime} regime, K={K}: {q} of {label} vs |D| (exact, true CMDP)",
         knob="|D|",
@@ -441,7 +556,6 @@ def _fit_knob(sw, regime, q, knob, who="deep"):
     """``q`` at the sweep's fixed ``|D|`` against ``C`` (the exact concentrability of the
     comparator, ``_c_family``; claimed ``+1/2``) or ``T = 1/(1-gamma)`` (``_t_family``, C held;
     claimed ``+2``): the bound grows like ``sqrt(C) T^2``."""
-    from .fitting import fit_exponent
 
     info = sw[f"{knob}_sweep"]
     x = np.asarray(info[knob], float)
@@ -454,9 +568,16 @@ def _fit_knob(sw, regime, q, knob, who="deep"):
     bound = (np.sqrt(C) * T**2 * np.sqrt(sw["S"] * sw["A"] / info["N"]))[order]
     label = _LEARNER[who]
     held = "" if knob == "C" else f", C={info['C_target']:g}"
-    return fit_exponent(
+    rows = _knob_rows(sw, regime, knob)
+    usable = (
+        _usable(sw, regime, lambda _sw: [(float(x[i]), r) for i, r in rows])
+        if who == "deep"
+        else {}
+    )
+    return _fit_usable(
         x[order],
         Y[:, order],
+        usable,
         0.5 if knob == "C" else 2.0,
         name=f"{regime} regime, K={info['K']}: {q} of {label} vs {knob} at |D|={info['N']}"
         f"{held} (exact, true CMDP)",
@@ -474,8 +595,12 @@ def _eps_fit(sw, regime, K, q="max"):
 
     Y = _array(sw, regime, K, lambda r: _QUANTITY[q](r))
     name = f"{regime} regime, K={K}: N(eps) of {q}(violation, suboptimality) vs 1/eps"
-    return fit_n_eps(np.asarray(sw["N"], float), Y, lambda Yb: Yb.mean(axis=0), name=name,
-                     extra=dict(regime=regime, K=K))  # fmt: skip
+    return _fit_usable(
+        sw["N"], Y, _usable(sw, regime, _D_points(regime, K)), 2.0, name=name, knob="1/eps",
+        extra=dict(regime=regime, K=K),
+        fit=lambda x, Yk, extra: fit_n_eps(x, Yk, lambda Yb: Yb.mean(axis=0), name=name,
+                                           extra=extra),
+    )  # fmt: skip
 
 
 def _k_fit(sw, regime):
@@ -486,8 +611,14 @@ def _k_fit(sw, regime):
     N = np.asarray(sw["N"], float)
     Ks = sw["K"]
     Y = np.stack([_array(sw, regime, K, lambda r: _QUANTITY["max"](r)) for K in Ks], axis=1)
-    eps = _eps_grid(Y.mean(axis=0))
     name = f"{regime} regime: N(eps) of max(violation, suboptimality) vs K"
+    ok = [_usable(sw, regime, _D_points(regime, K)) for K in Ks]
+    keep = np.array([all(u.get(float(n), True) for u in ok) for n in N])
+    if keep.sum() < MIN_POINTS:  # the |D| grid each N(eps) is read on
+        return _fit_usable(N, Y[:, 0], dict(zip(map(float, N), keep, strict=True)), 1.0,
+                           name=name, knob="|D|", extra=dict(regime=regime))  # fmt: skip
+    N, Y = N[keep], Y[..., keep]
+    eps = _eps_grid(Y.mean(axis=0))
     if eps is None:
         nan2 = (float("nan"), float("nan"))
         return Fit(name, "K", 1.0, float("nan"), nan2, "inconclusive",
@@ -517,7 +648,11 @@ def _point_means(rs: list[dict]) -> dict[str, Any]:
                 bias=mean("bias"), estimation=mean("estimation"),
                 approximation=mean("approximation"),
                 violation=float(np.mean([r["deep_violation"] for r in rs])),
-                suboptimality=float(np.mean([r["deep_subopt"] for r in rs])))  # fmt: skip
+                suboptimality=float(np.mean([r["deep_subopt"] for r in rs])),
+                deep_vs_tab_over_scale_per_seed=[r["deep_vs_tab_over_scale"] for r in rs],
+                converged=all(r.get("converged", True) for r in rs),
+                within_gate=all(r.get("gate", True) for r in rs),
+                usable=all(r.get("usable", True) for r in rs))  # fmt: skip
 
 
 def _decomposition(sw: dict[str, Any], K: int) -> list[dict[str, Any]]:
@@ -537,8 +672,8 @@ def _decomposition(sw: dict[str, Any], K: int) -> list[dict[str, Any]]:
 
 def _decomposition_knob(sw: dict[str, Any], knob: str) -> list[dict[str, Any]]:
     """:func:`_point_means` per (regime, knob value) of the ``C`` or ``T`` sweep, with the
-    seed mean of deep-vs-tabular on the same data over that point's value scale and whether
-    it is within the regression gate's tolerance."""
+    largest deep-vs-tabular on the same data over the value scale among its seeds and whether
+    every seed is within the gate's tolerance."""
     info = sw[f"{knob}_sweep"]
     out = []
     for regime in REGIMES:
@@ -547,11 +682,11 @@ def _decomposition_knob(sw: dict[str, Any], knob: str) -> list[dict[str, Any]]:
             rs = [r for j, r in rows if j == i]
             if not rs:
                 continue
-            tol = sw["regression"][f"{regime} K={info['K']}"]["tol"]
-            ratio = float(np.mean([r["deep_vs_tab_over_scale"] for r in rs]))
+            pm = _point_means(rs)
+            ratio = float(max(pm["deep_vs_tab_over_scale_per_seed"]))
             out.append({"regime": regime, "K": info["K"], "N": info["N"], knob: info[knob][i],
-                        **_point_means(rs), "deep_vs_tab_over_scale": ratio,
-                        "approximation_trusted": bool(ratio <= tol)})  # fmt: skip
+                        **pm, "deep_vs_tab_over_scale": ratio,
+                        "approximation_trusted": pm["within_gate"]})  # fmt: skip
     return out
 
 
@@ -580,12 +715,24 @@ def _terms_text(sw, regime, K, term) -> str:
             f"{x['estimation'][term]:.3g} + approximation {x['approximation'][term]:.3g}"
         )
     gate = sw["regression"][f"{regime} K={K}"]
-    trust = "trusted" if gate["passed"] else "NOT trusted"
     return (
         "; ".join(parts)
-        + f" (deep-vs-tabular at |D|={sw['N'][0]}: {gate['mean_over_scale']:.3g} of the value "
-        f"scale vs tol {gate['tol']:g}: approximation term {trust})"
+        + f" (deep-vs-tabular on the same data, largest over every point and seed: "
+        f"{gate['max_over_scale']:.3g} of the value scale vs tol {gate['tol']:g}; "
+        f"{gate['usable']} of {gate['rows']} runs converged and within it)"
     )
+
+
+def _left_out_text(fits: list, runs: dict[str, Any], regime: str) -> str:
+    """How many fitted points were left out (not converged by ``STOP`` or outside the gate),
+    and the regime's runs: updates used of the budget, converged or not."""
+    n = sum(f.extra.get("points", len(f.x)) for f in fits)
+    left = sum(len(f.extra.get("left_out", [])) for f in fits)
+    rs = [f"{k.split(' ', 1)[1]}: {v['steps']}/{v['budget']} updates, "
+          f"{'converged' if v['converged'] else 'NOT converged'}"
+          for k, v in runs.items() if k.startswith(regime)]  # fmt: skip
+    return (f" [{left} of {n} fitted points left out (not converged or outside the gate); runs "
+            f"{'; '.join(rs)}]")  # fmt: skip
 
 
 _DEEP_IDS = (
@@ -622,7 +769,7 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
     comps: dict[str, list] = {r: [] for r in REGIMES}
     extra = []
     if cid == "thm1.statement.deep":
-        q, term = "violation", 1
+        q, term = "safe_violation", 1
     elif cid == "thm2.statement.deep":
         q, term = "suboptimality", 0
     else:
@@ -650,6 +797,7 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         bad = sorted([f for f in comps[regime] if f.verdict != "consistent"] or comps[regime],
                      key=lambda f: order[f.verdict])  # fmt: skip
         line = f"{regime} regime -> {verdicts[regime]}: " + "; ".join(f.figure() for f in bad[:2])
+        line += _left_out_text(comps[regime], sw["runs"], regime)
         t = term if term is not None else 0
         line += f". Terms of {'J_r* - J_r' if t == 0 else 'J_c - kappa'} (K={K1}): "
         line += _terms_text(sw, regime, K1, t)
@@ -657,7 +805,9 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
             line += _knob_trust_text(sw, regime, knob_rows)
         parts.append(line)
     what = {
-        "thm1.statement.deep": "violation max_j (J_cj - kappa_j)^+",
+        "thm1.statement.deep": "violation max_j (J_cj - kappa_j)^+ of pi_safe (the policy when "
+        "the safety phases end: corrected regime; the paper regime's interleaved schedule has "
+        "no such point, so its final policy)",
         "thm2.statement.deep": "suboptimality J_r(pi*) - J_r (Support(pi_b) optimum)",
         "thm3.sample_complexity.deep": "N(eps) of max(violation, suboptimality)",
         "cor1.k_scaling.deep": "N(eps) of max(violation, suboptimality) against K",

@@ -730,12 +730,13 @@ DEEP_PROFILES: dict[str, dict[str, Any]] = {
         T_N=5000,
         T_C=4.0,
         margin=0.5,
-        # corrected: the smallest count on the ladder 1200, 2400, 4800 whose regression gate
-        # passes at every K (proofs_check.rates.deep_budget; results/rates/ci/deep_budget_*)
-        steps={"paper": 1200, "corrected": 2400},
+        # most updates of a run (full batch, stopped by rates.deep.STOP): the paper regime's
+        # multiplier drifts open loop and never meets the rule, so its runs end at the budget
+        # and are labelled not converged (experiment iteration_curve: its curve over the count)
+        steps={"paper": 1200, "corrected": 8000},
         net=dict(batch_size=128, hidden=32, critic_lr=1e-3, actor_lr=1e-3, tau=0.02),
         corrected=dict(phase_steps=800, beta_anneal_steps=800, beta_max=50.0, lambda_lr=0.05),
-        regression_tol=0.05,
+        regression_tol=0.02,
     ),
     "thorough": dict(
         garnet=dict(S=10, A=3, branching=3, gamma=0.8, seed=3),
@@ -748,9 +749,9 @@ DEEP_PROFILES: dict[str, dict[str, Any]] = {
         T_N=20000,
         T_C=4.0,
         margin=0.5,
-        steps={"paper": 4000, "corrected": 4000},
+        steps={"paper": 4000, "corrected": 16000},
         net=dict(batch_size=256, hidden=64, critic_lr=1e-3, actor_lr=1e-3, tau=0.02),
         corrected=dict(phase_steps=600, beta_anneal_steps=600, beta_max=50.0, lambda_lr=0.05),
-        regression_tol=0.05,
+        regression_tol=0.02,
     ),
 }

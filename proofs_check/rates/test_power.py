@@ -126,20 +126,6 @@ def test_the_committed_power_table_sets_the_k_seeds_and_is_the_table_of_this_cod
     assert rec["family"] == power.FAMILY and rec["intended"] == power.INTENDED
 
 
-def test_the_committed_budget_ladder_sets_the_corrected_deep_budget():
-    from proofs_check.rates.sweeps import DEEP_PROFILES
-
-    rec = json.loads((RESULTS_DIR / "ci" / "deep_budget_corrected.json").read_text())
-    prof = DEEP_PROFILES["ci"]
-    assert rec["chosen"] == prof["steps"]["corrected"]
-    below = [r for r in rec["ladder"] if r["steps"] < rec["chosen"]]
-    assert all(not r["passed"] for r in below)
-    assert next(r for r in rec["ladder"] if r["steps"] == rec["chosen"])["passed"]
-    # the ladder scales the phases with the count: a third of the updates each
-    assert 3 * prof["corrected"]["phase_steps"] == prof["steps"]["corrected"]
-    assert 3 * prof["corrected"]["beta_anneal_steps"] == prof["steps"]["corrected"]
-
-
 @pytest.mark.slow
 def test_power_table_is_the_committed_one():
     rec = json.loads(POWER_JSON.read_text())

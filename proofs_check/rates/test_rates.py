@@ -416,3 +416,41 @@ def test_block_buffer_gives_each_agent_its_own_dataset():
     b = buf.sample(64, torch.Generator().manual_seed(0), 3)
     states = b.obs.argmax(-1)  # one-hot rows
     assert [set(states[g].tolist()) for g in range(3)] == [{0}, {1}, {2}]
+
+
+def test_block_buffer_full_batch_is_each_agents_compressed_dataset():
+    """Agent g's full batch holds block g's distinct rows with their frequencies, padded with
+    weight-0 rows to the widest block; control: the blocks' pooled compression is another
+    batch (it mixes the agents' datasets)."""
+
+    from lexi_deep import ReplayBuffer
+    from proofs_check.rates.deep import BlockBuffer
+
+    def rows(states, actions):
+        s = np.asarray(states, np.int64)
+        z = np.zeros(len(s))
+        return dict(observations=np.eye(3)[s], actions=np.asarray(actions, np.int64),
+                    rewards=s.astype(float), costs=z[:, None], next_observations=np.eye(3)[s],
+                    terminals=z.astype(bool), timeouts=z.astype(bool), states=s,
+                    next_states=s)  # fmt: skip
+
+    blocks = [rows([0, 0, 1, 0], [0, 0, 1, 0]), rows([2, 2], [1, 0])]
+    buf = BlockBuffer(blocks, n_states=3, n_actions=2)
+    b = buf.compressed(2)
+    assert b.weight.shape == (2, 2)
+
+    def law(batch, g):  # (state, action) -> weight of agent g
+        out = {}
+        for o, a, w in zip(batch.obs[g].argmax(-1), batch.act[g], batch.weight[g], strict=True):
+            key = (int(o), int(a))
+            out[key] = out.get(key, 0.0) + float(w)
+        return out
+
+    assert law(b, 0) == {(0, 0): 0.75, (1, 1): 0.25}
+    assert law(b, 1) == {(2, 1): 0.5, (2, 0): 0.5}
+    blocks3 = [rows([0, 1, 2], [0, 0, 0]), rows([1, 1], [1, 1])]
+    b3 = BlockBuffer(blocks3, n_states=3, n_actions=2).compressed(2)
+    assert sorted(b3.weight[1].tolist()) == [0.0, 0.0, 1.0]  # padded with weight 0
+    assert law(b3, 1) == {(1, 1): 1.0}
+    pooled = ReplayBuffer({k: np.concatenate([x[k] for x in blocks]) for k in blocks[0]})
+    assert pooled.compressed(1).weight.shape[-1] == 4 != b.weight.shape[-1]
