@@ -4,7 +4,10 @@ A check supplies a strategy of examples and a function ``gap(example, backend) -
 for a claim ``lhs <= rhs``. :func:`adversarial_search` runs ``hypothesis.find`` for an
 example with ``lhs > rhs + tol * (1 + |lhs| + |rhs|)`` under the project's hypothesis
 profile, recording the worst relative gap over every example tried. A found example is
-shrunk by hypothesis to a minimal one.
+shrunk by hypothesis to a minimal one. A gap that is not a finite number (``lhs`` or ``rhs``
+NaN or infinite: ``NaN > tol`` is false, so it would count as no violation) is an error,
+:class:`NonFiniteGapError`, naming the search's key (the claim id) and the example, never a
+pass.
 
 Determinism. The profile is :func:`proofs_check.settings.hypothesis_settings` (chosen by
 ``LEXISAFE_PROFILE``, default ``ci``), the same whether or not pytest's root ``conftest.py``
@@ -33,6 +36,7 @@ from .exact import FLOAT
 from .settings import hypothesis_settings
 
 __all__ = [
+    "NonFiniteGapError",
     "SearchResult",
     "adversarial_search",
     "search_budget",
@@ -42,6 +46,31 @@ __all__ = [
 
 #: Relative tolerance of a float64 violation (far above the ~1e-13 error of exact solves).
 TOL = 1e-9
+
+
+class NonFiniteGapError(ArithmeticError):
+    """A gap function returned a NaN or infinite ``lhs`` or ``rhs``: the inequality is not
+    decided on that example. The message names the search's key (the claim id) and the
+    example; ``example`` holds it."""
+
+    def __init__(self, key: str, example: dict[str, Any], lhs: float, rhs: float):
+        super().__init__(
+            f"{key}: the gap is not finite (lhs = {lhs!r}, rhs = {rhs!r}) on the example "
+            f"{_describe(example)}: a NaN or infinite gap is an error, never a pass"
+        )
+        self.key, self.example, self.lhs, self.rhs = key, example, lhs, rhs
+
+
+def _describe(example: Any, width: int = 400) -> str:
+    """A short description of an example: its model's size and discount and its other keys,
+    else its repr, cut at ``width`` characters."""
+    if isinstance(example, dict) and hasattr(example.get("m"), "S"):
+        m = example["m"]
+        rest = ", ".join(sorted(k for k in example if k != "m"))
+        text = f"S={m.S}, A={m.A}, gamma={m.gamma:.6g} with {rest}: {example!r}"
+    else:
+        text = repr(example)
+    return text if len(text) <= width else text[: width - 3] + "..."
 
 
 @dataclass
@@ -125,8 +154,14 @@ def adversarial_search(
 
     ``key`` (default: the gap's qualified name and the strategy's repr) fixes the seed of
     the search under a derandomized profile (module doc). ``keep``: how many of the examples
-    with the largest relative gap to return in ``best`` (the starts of a targeted search)."""
+    with the largest relative gap to return in ``best`` (the starts of a targeted search).
+
+    Raises:
+        NonFiniteGapError: the gap is NaN or infinite on an example (shrunk by hypothesis to
+            a minimal one); it names ``key`` and the example."""
     n = search_budget() if max_examples is None else max_examples
+    if key is None:
+        key = f"{gap.__module__}.{gap.__qualname__}|{strategy!r}"
     seen: dict[str, Any] = {"n": 0, "worst": -math.inf}
     gaps: list[float] = []
     best: list[tuple[float, dict[str, Any]]] = []
@@ -134,6 +169,8 @@ def adversarial_search(
     def violated(example: dict[str, Any]) -> bool:
         lhs, rhs = gap(example, FLOAT)
         lhs, rhs = float(lhs), float(rhs)
+        if not (math.isfinite(lhs) and math.isfinite(rhs)):
+            raise NonFiniteGapError(key, example, lhs, rhs)
         rel = _rel(lhs, rhs)
         seen["n"] += 1
         seen["worst"] = max(seen["worst"], rel)
@@ -154,8 +191,6 @@ def adversarial_search(
         suppress_health_check=list(HealthCheck),
     )
     try:
-        if key is None:
-            key = f"{gap.__module__}.{gap.__qualname__}|{strategy!r}"
         rnd = _random.Random(stable_seed(key)) if base.derandomize else None
         with _no_local_constants() if base.derandomize else contextlib.nullcontext():
             ex = find(strategy, violated, settings=s, random=rnd)
