@@ -7,8 +7,16 @@ distribution in an expectation, a sup replaced by a mean, a square missing, a te
 dropped). Each mutant is run through the same search (``search.adversarial_search`` over the
 claim's own strategy, seeded by the mutant's name); its verdict is ``refuted`` if the search
 finds a violation, else ``holds``. A mutant is **killed** when its verdict differs from the
-claim's recorded one: a mutant of a ``holds`` claim must be refuted; a mutant of a
-``refuted`` claim (the error repaired in a slightly different way) must hold.
+claim's recorded one, and the two kinds of kill are counted apart (:func:`kill_summary`):
+
+* a **power** kill: a mutant of a ``holds`` claim comes out ``refuted`` (the search finds
+  the planted error);
+* a **specificity** kill: a mutant of a ``refuted`` claim (the error repaired in a slightly
+  different way) comes out ``holds``. A search too weak to find any violation would also
+  score these, so they do not measure the search's power.
+
+A mutant whose gap is NaN or infinite on an example is not killed: its verdict is
+``error`` (``search.NonFiniteGapError``, with the message in ``error``).
 
 Budgets (fixed before running): a mutant of a ``holds`` claim searches at most
 ``budget_factor`` times the profile budget (default 1; the test uses 1/3: finding a violation
@@ -38,7 +46,20 @@ from .checks import alg, steps
 from .checks.common import sup, v_hat
 from .exact import expectile_values
 
-__all__ = ["Mutant", "MUTANTS", "LEARNER_MUTANTS", "run_mutant", "mutation_table", "main"]
+__all__ = [
+    "Mutant",
+    "MUTANTS",
+    "LEARNER_MUTANTS",
+    "KILL_KINDS",
+    "run_mutant",
+    "mutation_table",
+    "kill_summary",
+    "summary_lines",
+    "main",
+]
+
+#: The kind of kill a mutant can score, by its claim's recorded verdict (module doc).
+KILL_KINDS = {"holds": "power", "refuted": "specificity"}
 
 
 @dataclass(frozen=True)
@@ -602,39 +623,44 @@ def run_mutant(
     test's smoke subset only); with ``full`` (the check's whole machinery) a search that
     finds none goes on to the larger-model and targeted searches of
     ``proofs_check.maximise``, as the check does.
-    ``killed`` when the mutated verdict differs from the claim's recorded one; ``stage``
-    says which search decided (``small``, ``large``, ``targeted``, or ``none``)."""
+    ``killed`` when the mutated verdict differs from the claim's recorded one, ``kind`` the
+    kind of kill it scores (:data:`KILL_KINDS`); ``stage`` says which search decided
+    (``small``, ``large``, ``targeted``, or ``none``); a NaN or infinite gap gives the
+    verdict ``error``, not killed, with the message in ``error``."""
     from .checks.registry import SEARCHES
     from .claims import claim
     from .maximise import N_STARTS, stronger_searches
-    from .search import adversarial_search, search_budget
+    from .search import NonFiniteGapError, adversarial_search, search_budget
 
     strategy, _, kw = SEARCHES[mut.claim]
     expected = claim(mut.claim).expected
     factor = kw.get("budget", 2.0)
     factor *= budget_factor if expected == "holds" else refuted_factor
     key = f"mutant:{mut.claim}:{mut.name}"
-    res = adversarial_search(
-        strategy, mut.gap, max_examples=search_budget(factor), key=key, keep=4 * N_STARTS
-    )
-    stage, lhs, rhs, n = ("small" if res.violated else "none"), res.lhs, res.rhs, res.n_examples
-    if not res.violated and full:
-        more = stronger_searches(key, strategy, mut.gap, res.best, factor, pin=mut.claim)
-        lg, tg = more["large"], more["targeted"]
-        if lg is not None:
-            n += lg.n_examples
-            if lg.violated:
-                stage, lhs, rhs = "large", lg.lhs, lg.rhs
-        if stage == "none" and tg is not None:
-            n += tg["n_evals"]
-            if tg["violation"] is not None:
-                stage, lhs, rhs = "targeted", tg["lhs"], tg["rhs"]
+    row = dict(claim=mut.claim, mutant=mut.name, change=mut.change, expected=expected,
+               kind=KILL_KINDS[expected])  # fmt: skip
+    try:
+        res = adversarial_search(
+            strategy, mut.gap, max_examples=search_budget(factor), key=key, keep=4 * N_STARTS
+        )
+        stage, lhs, rhs, n = ("small" if res.violated else "none"), res.lhs, res.rhs, res.n_examples
+        if not res.violated and full:
+            more = stronger_searches(key, strategy, mut.gap, res.best, factor, pin=mut.claim)
+            lg, tg = more["large"], more["targeted"]
+            if lg is not None:
+                n += lg.n_examples
+                if lg.violated:
+                    stage, lhs, rhs = "large", lg.lhs, lg.rhs
+            if stage == "none" and tg is not None:
+                n += tg["n_evals"]
+                if tg["violation"] is not None:
+                    stage, lhs, rhs = "targeted", tg["lhs"], tg["rhs"]
+    except NonFiniteGapError as e:
+        return dict(row, verdict="error", killed=False, stage="error", n_examples=None,
+                    lhs=e.lhs, rhs=e.rhs, error=str(e))  # fmt: skip
     verdict = "holds" if stage == "none" else "refuted"
     return dict(
-        claim=mut.claim,
-        mutant=mut.name,
-        change=mut.change,
-        expected=expected,
+        row,
         verdict=verdict,
         killed=verdict != expected,
         stage=stage,
@@ -644,16 +670,46 @@ def run_mutant(
     )
 
 
+def _kind(r: dict[str, Any]) -> str:
+    return r.get("kind") or KILL_KINDS[r["expected"]]
+
+
 def mutation_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per claim: mutants, killed, the score."""
+    """Per claim: the kind of kill its mutants score, mutants, killed, the score."""
     out: dict[str, dict[str, Any]] = {}
     for r in rows:
-        t = out.setdefault(r["claim"], dict(claim=r["claim"], mutants=0, killed=0))
+        t = out.setdefault(r["claim"], dict(claim=r["claim"], kind=_kind(r), mutants=0, killed=0))
         t["mutants"] += 1
         t["killed"] += int(r["killed"])
     for t in out.values():
         t["score"] = t["killed"] / t["mutants"]
     return list(out.values())
+
+
+def kill_summary(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Power kills and specificity kills counted apart (module doc): per kind, the mutants,
+    how many were killed, and how many ended in an error."""
+    out = {k: dict(mutants=0, killed=0, errors=0) for k in KILL_KINDS.values()}
+    for r in rows:
+        t = out[_kind(r)]
+        t["mutants"] += 1
+        t["killed"] += int(r["killed"])
+        t["errors"] += int(r.get("verdict") == "error")
+    return out
+
+
+def summary_lines(summary: dict[str, dict[str, int]]) -> list[str]:
+    """The two kinds of kill in words, one line each."""
+    p, s = summary["power"], summary["specificity"]
+
+    def err(t: dict[str, int]) -> str:
+        return f", {t['errors']} errors" if t["errors"] else ""
+
+    return [
+        f"power kills: {p['killed']}/{p['mutants']} mutants of holds claims refuted{err(p)}",
+        f"specificity kills: {s['killed']}/{s['mutants']} repaired formulas of refuted claims "
+        f"hold{err(s)} (a search too weak to find violations would also score these)",
+    ]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -677,6 +733,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     chosen = [m for m in MUTANTS if not args.claim or m.claim in args.claim]
     rows = [run_mutant(m, args.budget_factor, full=not args.small_only) for m in chosen]
     table = mutation_table(rows)
+    summary = kill_summary(rows)
     if args.json:
         import datetime as _dt
         import importlib.metadata as md
@@ -694,15 +751,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             },
         }
         json.dump(
-            {**head, "mutants": rows, "per_claim": table}, sys.stdout, indent=1, default=float
+            {**head, "summary": summary, "mutants": rows, "per_claim": table},
+            sys.stdout,
+            indent=1,
+            default=float,
         )
         sys.stdout.write("\n")
     else:
+        for line in summary_lines(summary):
+            print(line)
         for t in table:
-            print(f"{t['claim']:45s} {t['killed']}/{t['mutants']} killed")
+            print(f"{t['claim']:45s} {t['killed']}/{t['mutants']} killed ({t['kind']})")
         for r in rows:
             if not r["killed"]:
                 print(f"SURVIVED {r['claim']}:{r['mutant']} ({r['change']}): {r['verdict']}")
+                if r.get("error"):
+                    print(f"  {r['error']}")
         for r in rows:
             if r["killed"] and r["stage"] in ("large", "targeted"):
                 print(f"killed only by the {r['stage']} search: {r['claim']}:{r['mutant']}")

@@ -7,7 +7,8 @@ each ``holds`` claim, through the check's own machinery at the check's own budge
 proofs_check.mutants --json`` (every mutant, the whole machinery at the check's budget),
 whose committed output (``results/ledger/mutants_ci.json``) is checked here to list every
 mutant, all killed; every other mutant (those of the ``refuted`` claims included) runs live
-under ``-m slow``.
+under ``-m slow``. Power kills (a mutant of a ``holds`` claim refuted) and specificity kills
+(a repaired formula of a ``refuted`` claim holding) are counted apart.
 """
 
 from __future__ import annotations
@@ -69,3 +70,33 @@ def test_an_unchanged_formula_is_not_killed(cid):
     _, gap, _ = SEARCHES[cid]
     r = mutants.run_mutant(mutants.Mutant(cid, "unchanged", "none", gap), 1 / 3, full=False)
     assert not r["killed"], r
+
+
+def test_power_and_specificity_kills_are_counted_apart():
+    """The committed run's kills split by the claim's recorded verdict; negative control: a
+    killed mutant of a refuted claim adds a specificity kill, never a power kill, and a
+    NaN-gap mutant is an error, not a kill."""
+    data = json.loads(COMMITTED.read_text())
+    s = mutants.kill_summary(data["mutants"])
+    n_holds = sum(claim(m.claim).expected == "holds" for m in mutants.MUTANTS)
+    assert s["power"]["mutants"] == n_holds
+    assert s["specificity"]["mutants"] == len(mutants.MUTANTS) - n_holds
+    assert s["power"]["killed"] + s["specificity"]["killed"] == sum(
+        r["killed"] for r in data["mutants"]
+    )
+    one = [dict(claim="x", expected="refuted", verdict="holds", killed=True)]
+    assert mutants.kill_summary(one)["power"]["killed"] == 0
+    assert mutants.kill_summary(one)["specificity"]["killed"] == 1
+    lines = mutants.summary_lines(s)
+    assert lines[0].startswith("power kills: ") and lines[1].startswith("specificity kills: ")
+
+
+def test_a_mutant_with_a_nan_gap_is_an_error_not_a_kill():
+    import math
+
+    cid = next(iter(FIRST))
+    r = mutants.run_mutant(
+        mutants.Mutant(cid, "nan", "a NaN gap", lambda ex, be: (math.nan, 1.0)), 1 / 3, False
+    )
+    assert r["verdict"] == "error" and not r["killed"] and cid in r["error"], r
+    assert r["kind"] == "power"
