@@ -28,7 +28,10 @@ The procedure, fixed before it was run:
   ``16 n1`` where the claim implies ``4``, beyond the CI. (The allowance absorbs the
   one-sided 2.5% false-alarm rate of a 95% CI over the dozens of instances searched.)
 * **Search.** :func:`proofs_check.search.adversarial_search` with the gap
-  ``(CI low, -1/2 + ALLOWANCE)``, a fixed key (same examples in every process under the
+  ``(CI low, -1/2 + ALLOWANCE)`` (a quantity that vanishes faster than any power, a CI low
+  of ``-inf`` or no exponent with the zeros at the large end, enters as the finite
+  ``VANISHING`` exponent; an undefined CI is a NaN gap, which the search raises as an error
+  naming the instance), a fixed key (same examples in every process under the
   derandomized ``ci`` profile); a violation is shrunk by hypothesis and saved as JSON under
   ``rates/counterexamples/`` of the run's results directory (the tracked
   ``results/rates/counterexamples/`` with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``). Budget:
@@ -81,6 +84,9 @@ N_MAX = 10_000_000
 ZERO_ABS = 1e-10
 BIAS_MIX = 0.1
 BUDGET = {"ci": 30, "thorough": 300}
+#: The exponent the search's gap gives a quantity that vanishes faster than any power (the
+#: search takes finite gaps only; any number this far below the threshold decides alike).
+VANISHING = -10.0
 #: The tracked, stored counterexamples of the drawn-instance search (read and re-checked by
 #: every run; written only with ``LEXISAFE_WRITE_COUNTEREXAMPLES=1``, ``proofs_check.outputs``).
 COUNTEREXAMPLES_DIR = RESULTS_DIR / "counterexamples"
@@ -173,10 +179,13 @@ def lemma1_rate_fit(example: dict[str, Any], *, biased: bool = False) -> Fit:
 
 
 def _violation_gap(fit: Fit) -> tuple[float, float]:
-    lo = fit.ci[0]
-    if not np.isfinite(lo):  # vanishing (-inf) or undefined: no violation
-        lo = -np.inf
-    return float(lo), -0.5 + ALLOWANCE
+    """``(CI low, -1/2 + ALLOWANCE)``; a vanishing quantity (CI low ``-inf``, or too few
+    positive points with the zeros at the large end: ``consistent``) has CI low
+    :data:`VANISHING`; an undefined CI stays NaN (an error of the search, not a pass)."""
+    lo = float(fit.ci[0])
+    if np.isneginf(lo) or (np.isnan(lo) and fit.verdict == "consistent"):
+        lo = VANISHING
+    return lo, -0.5 + ALLOWANCE
 
 
 def lemma1_rate_gap(example: dict[str, Any], backend: Any = None) -> tuple[float, float]:

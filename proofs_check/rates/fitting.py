@@ -1,7 +1,8 @@
 """The rate machinery: log-log exponent fits, bootstrap confidence intervals, the verdict rule,
 the sample size needed for an accuracy, and the plots.
 
-The statistical procedure, fixed before any measurement was run:
+The statistical procedure (rule v3; its earlier versions, and the verdicts that changed
+between them, are in ``proofs_check/README.md``):
 
 * **Measured.** For one knob ``x`` (``|D|``, ``C``, ``T = 1/(1-gamma)``, ``K``, or ``1/eps``)
   and ``n`` seeds, a matrix ``Y (n_seeds, n_x)`` of the claim's quantity; one seed is one
@@ -13,33 +14,41 @@ The statistical procedure, fixed before any measurement was run:
   floating-point precision).
 * **Confidence interval.** 95%, ``scipy.stats.bootstrap`` (percentile method, 999
   resamples, a fixed generator seed) resampling *seeds* with replacement and refitting.
-* **Verdict rule** (rule v2) for an upper-bound rate claim ``quantity = O(x^p)``, applied in
-  this order:
+* **Verdict rule** (rule v3, :data:`RULE_STEPS`) for an upper-bound rate claim
+  ``quantity = O(x^p)``, its steps applied in this order, the first that decides giving the
+  verdict:
 
-  1. *Floor* (a decay claim, ``p < 0``, in ``|D|``): over the last decade of the grid (the
-     points with ``x >= x_max / 10``, at least 2) the slope's CI lies entirely above ``p / 2``
-     (the quantity decays at less than half the claimed rate there: "not decaying") and the
-     statistic at ``x_max`` exceeds :data:`FLOOR_NOISE_SE` bootstrap standard deviations
-     ("above the noise"): ``inconsistent``, with the floor's size in units of the bound with
-     constant 1 at ``x_max`` (``extra["floor"]``).
-  2. *Lack of fit* (at least 4 positive points): the slopes of the lower and the upper half
+  0. *Too few points*: with fewer than 3 points of positive mean there is no exponent. If
+     the zeros are at the large end of a sweep whose claim is a decay (``p < 0``), the
+     quantity vanishes faster than any power: ``consistent`` (reported as such, with the
+     positive points named; "zero at every point" when none is positive); otherwise
+     ``inconclusive``. A CI left undefined by the bootstrap (resamples with fewer than 2
+     positive points where the claim is not a decay) is ``inconclusive``.
+  1. *Floor* (a decay claim, ``p < 0``, in ``|D|``): the last decade of the grid (the points
+     with ``x >= x_max / 10``) holds at least :data:`FLOOR_MIN_POINTS` = 3 points, its
+     slope's CI lies entirely above ``p / 2`` (the quantity decays at less than half the
+     claimed rate there: "not decaying") and the statistic at ``x_max`` exceeds
+     :data:`FLOOR_NOISE_SE` bootstrap standard deviations ("above the noise"):
+     ``inconsistent``, with the floor's size in units of the bound with constant 1 at
+     ``x_max`` (``extra["floor"]``; a last decade of fewer points is reported there with
+     ``n_points`` and never flags).
+  2. *Wrong side*: the whole CI lies above ``p`` (the quantity grows faster / decays slower
+     than claimed): ``inconsistent``, whatever step 3 would say (its diagnostic is still
+     reported).
+  3. *Lack of fit* (at least 4 positive points): the slopes of the lower and the upper half
      of the points (by ``x``; the middle point in both when their number is odd) differ by
-     more than :data:`LACK_OF_FIT_CHANGE` and the 95% CI of their difference excludes 0:
-     the curve is not one power law over the range, ``inconclusive`` (both slopes
-     reported, ``extra["lack_of_fit"]``).
-  3. *The CI*: ``inconsistent`` iff the whole CI lies above ``p`` (the quantity grows faster
-     / decays slower than claimed); ``consistent`` iff the whole CI lies below ``p``, or it
+     more than :data:`LACK_OF_FIT_CHANGE` and the CI of their difference excludes 0: the
+     curve is not one power law over the range, ``inconclusive`` (both slopes reported,
+     ``extra["lack_of_fit"]``).
+  4. *The CI decides the rest*: ``consistent`` iff the whole CI lies below ``p``, or it
      contains ``p`` with half-width at most :data:`HALF_WIDTH` = 0.15 on an exponent of the
-     error itself (in ``|D|``, ``C``, ``T``). Sample-complexity exponents carry the same
-     precision transported to ``N(eps)``: the error ``~ N^b`` gives ``N(eps) ~ eps^(1/b)``, so
-     a half-width ``h`` on ``b = -1/2`` is ``h / b^2 = 4 h`` = 0.6 on the ``1/eps`` exponent
-     (:func:`sample_complexity_half_width`), and ``N ~ x^(-a/b)`` for an error ``~ x^a N^b``
-     makes it ``h / |b|`` = 0.3 on the ``T`` and ``K`` exponents of ``N(eps)``; otherwise
-     ``inconclusive`` (too wide to decide; the width is reported). If fewer than 3 points
-     have a positive mean and the zeros are at the large end of a sweep whose claim is a
-     decay (``p < 0``), the quantity vanishes faster than any power: ``consistent``
-     (reported as such, with the positive points named; "zero at every point" when none
-     is positive); otherwise ``inconclusive``.
+     error itself (in ``|D|``, ``C``, ``T``); otherwise ``inconclusive`` (too wide to
+     decide; the width is reported). Sample-complexity exponents carry the same precision
+     transported to ``N(eps)``: the error ``~ N^b`` gives ``N(eps) ~ eps^(1/b)``, so a
+     half-width ``h`` on ``b = -1/2`` is ``h / b^2 = 4 h`` = 0.6 on the ``1/eps`` exponent
+     (:func:`sample_complexity_half_width`), and ``N ~ x^(-a/b)`` for an error
+     ``~ x^a N^b`` makes it ``h / |b|`` = 0.3 on the ``T`` and ``K`` exponents of
+     ``N(eps)``.
 
   The rule reads a *local* exponent over the measured range: a quantity that is
   ``O(x^p)`` only asymptotically, whose local exponent over the range is shallower than
@@ -164,7 +173,9 @@ class Fit:
             line += f" (floor {fl['value_at_max']:.3g}" + (
                 f" = {size:.3g} x the bound with constant 1)" if size is not None else ")"
             )
-        elif (self.extra.get("lack_of_fit") or {}).get("flagged"):
+        elif (self.extra.get("lack_of_fit") or {}).get("flagged") and self.verdict != (
+            "inconsistent"
+        ):  # an inconsistent CI decides before the lack of fit (rule step 2)
             line += f" (lack of fit: slope change {self.extra['lack_of_fit']['change']:.3g})"
         return line
 
@@ -176,21 +187,32 @@ class Fit:
         return d
 
 
-#: Rule v2's constants (module docstring), fixed before any measurement under it.
+#: The verdict rule's version and constants (module docstring).
+RULE_VERSION = 3
 HALF_WIDTH = 0.15
 LACK_OF_FIT_CHANGE = 0.3
 FLOOR_RATE_FRACTION = 0.5
 FLOOR_NOISE_SE = 2.0
+FLOOR_MIN_POINTS = 3
+#: The steps of the verdict rule, in the order they are applied (module docstring).
+RULE_STEPS = (
+    "too few points: fewer than 3 with a positive mean -> no exponent; consistent for a decay "
+    "claim whose zeros are at the large end, else inconclusive",
+    f"floor (decay claims in |D|): at least {FLOOR_MIN_POINTS} points in the last decade, "
+    f"their slope's CI above p/2 and the value at the largest |D| above {FLOOR_NOISE_SE:g} "
+    "bootstrap s.d. -> inconsistent, floor in units of the bound with constant 1",
+    "wrong side: the 95% seed-bootstrap CI of the log-log slope entirely above p -> "
+    "inconsistent, whatever the lack-of-fit test says",
+    f"lack of fit: lower- and upper-half slopes differ by > {LACK_OF_FIT_CHANGE:g} with a CI "
+    "excluding 0 -> inconclusive",
+    f"the CI below p, or containing p with half-width <= {HALF_WIDTH:g} (N(eps) exponents: the "
+    "same precision transported, 0.6 in 1/eps, 0.3 in T and K) -> consistent, else "
+    "inconclusive",
+)
 RULE = (
-    "rule v2 (proofs_check.rates.fitting): 1. floor (decay claims in |D|): last-decade slope CI "
-    f"above p/2 and the value at the largest |D| above {FLOOR_NOISE_SE:g} bootstrap s.d. -> "
-    "inconsistent, floor in units of the bound with constant 1; 2. lack of fit: lower- and "
-    f"upper-half slopes differ by > {LACK_OF_FIT_CHANGE:g} with a 95% CI excluding 0 -> "
-    "inconclusive; 3. 95% seed-bootstrap CI of the log-log slope: above p -> inconsistent, "
-    f"below p or containing p with half-width <= {HALF_WIDTH:g} (N(eps) exponents: the same "
-    "precision transported, 0.6 in 1/eps, 0.3 in T and K) -> consistent, "
-    "else inconclusive; headlines: an inconsistent fit counts only at the Bonferroni level "
-    "1 - 0.05/m"
+    f"rule v{RULE_VERSION} (proofs_check.rates.fitting), steps in order: "
+    + "; ".join(f"{i}. {step}" for i, step in enumerate(RULE_STEPS))
+    + "; headlines: an inconsistent fit counts only at the Bonferroni level 1 - 0.05/m"
 )
 
 
@@ -213,8 +235,8 @@ def width_limit(p: float) -> float:
 
 
 def decide(ci: tuple[float, float], p: float, half_width: float | None = None) -> tuple[str, str]:
-    """Step 3 of the verdict rule for an upper-bound claim ``O(x^p)`` (module docstring);
-    ``half_width`` default :func:`half_width_limit`."""
+    """The CI's verdict for an upper-bound claim ``O(x^p)``: steps 2 and 4 of the verdict rule
+    (module docstring); ``half_width`` default :func:`half_width_limit`."""
     hw = half_width_limit(p) if half_width is None else float(half_width)
     lo, hi = ci
     if np.isnan(lo) or np.isnan(hi):
@@ -295,9 +317,11 @@ def _apply_rule(
     diag_full: tuple[float, float, float],
     level: float,
     floor: bool,
+    n_last: int,
 ) -> None:
-    """Steps 1-3 of the verdict rule on a fit whose bootstrap draws are ``theta`` (slopes)
-    and ``diag`` (``(R, 3)``: :func:`_diagnostics` per resample), CIs at ``level``."""
+    """Steps 1-4 of the verdict rule on a fit whose bootstrap draws are ``theta`` (slopes)
+    and ``diag`` (``(R, 3)``: :func:`_diagnostics` per resample), CIs at ``level``;
+    ``n_last``: the fitted points in the last decade of the grid."""
     p = f.claimed
     s_last, change, y_end = diag_full
     ci = f.ci if level <= CONFIDENCE else _bootstrap_quantiles(theta, level)
@@ -315,35 +339,45 @@ def _apply_rule(
         sd = float(np.std(diag[:, 2], ddof=1))
         bound = np.asarray(f.bound, dtype=float)
         b_end = float(bound[np.argmax(np.asarray(f.x))]) if bound.size == len(f.x) else np.nan
-        flagged = bool(l_lo > FLOOR_RATE_FRACTION * p and y_end > FLOOR_NOISE_SE * sd)
+        flagged = bool(
+            n_last >= FLOOR_MIN_POINTS
+            and l_lo > FLOOR_RATE_FRACTION * p
+            and y_end > FLOOR_NOISE_SE * sd
+        )
         fl = dict(
             last_decade_slope=s_last,
             last_decade_ci_low=float(l_lo),
             value_at_max=y_end,
             bootstrap_sd_at_max=sd,
             in_bound_units=y_end / b_end if np.isfinite(b_end) and b_end > 0 else None,
+            n_points=int(n_last),
             flagged=flagged,
             level=level,
         )
         f.extra["floor"] = fl
-    if fl.get("flagged"):
+    by_ci = decide(ci, p, f.extra.get("half_width_limit"))
+    if fl.get("flagged"):  # step 1
         size = fl["in_bound_units"]
         f.verdict = "inconsistent"
         f.reason = (
-            f"floor: over the last decade the slope {s_last:.3g} "
+            f"floor: over the last decade ({n_last} points) the slope {s_last:.3g} "
             f"(CI low {fl['last_decade_ci_low']:.3g}) stays above {FLOOR_RATE_FRACTION * p:g} "
             f"while the value {y_end:.3g} at the largest "
             f"{f.knob} is {y_end / sd if sd > 0 else float('inf'):.3g} s.d. above 0"
             + (f"; the floor is {size:.3g} x the bound with constant 1" if size is not None else "")
         )
-    elif lof.get("flagged"):
+    elif by_ci[0] == "inconsistent":  # step 2, before the lack of fit
+        f.verdict, f.reason = by_ci
+        if lof.get("flagged"):
+            f.reason += f" (whatever the lack of fit: slope change {change:.3g})"
+    elif lof.get("flagged"):  # step 3
         f.verdict = "inconclusive"
         f.reason = (
             f"lack of fit: upper-half slope minus lower-half slope = {change:.3g} "
             f"[{lof['ci'][0]:.3g}, {lof['ci'][1]:.3g}]: not one power law over the range"
         )
-    else:
-        f.verdict, f.reason = decide(ci, p, f.extra.get("half_width_limit"))
+    else:  # step 4
+        f.verdict, f.reason = by_ci
     if level > CONFIDENCE:
         f.extra["multiplicity"] = dict(level=level, ci=list(ci))
 
@@ -429,7 +463,8 @@ def fit_statistic(
     if "undefined" in (note or ""):
         f.reason = note
         return f
-    _apply_rule(f, theta, draws[:, 1:], _diagnostics(xs, ys, x_max, claimed), level, floor)
+    n_last = int((xs >= x_max / 10.0).sum())
+    _apply_rule(f, theta, draws[:, 1:], _diagnostics(xs, ys, x_max, claimed), level, floor, n_last)
     f._refit = functools.partial(
         fit_statistic, x, Y, statistic, claimed, name=name, knob=knob, bound=bound,
         extra=extra, floor=floor, half_width=half_width, _prefix=draws, _fast=_fast,
@@ -563,7 +598,7 @@ def bootstrap_ci(
 
 
 def _few(xs: np.ndarray, x: np.ndarray, claimed: float, ys=()) -> dict[str, str]:
-    """The verdict with fewer than 3 positive points (module docstring, rule step 3)."""
+    """The verdict with fewer than 3 positive points (module docstring, rule step 0)."""
     if claimed < 0 and xs.size == 0:
         return {
             "verdict": "consistent",

@@ -25,7 +25,7 @@ def test_decide_upper_bound_rule():
     assert decide((-1.2, 0.2), -0.5)[0] == "inconclusive"  # too wide
     assert decide((float("nan"), 0.0), -0.5)[0] == "inconclusive"
     assert width_limit(4.0) == 0.3 and width_limit(-0.5) == 0.3
-    # rule v2: a CI that contains p decides only when narrow (half-width <= 0.15 here)
+    # a CI that contains p decides only when narrow (half-width <= 0.15 here)
     assert decide((-0.55, -0.05), -0.5)[0] == "inconclusive"  # almost no decay: undecided
     assert decide((-0.62, -0.36), -0.5)[0] == "consistent"  # half-width 0.13
     assert decide((-0.66, -0.34), -0.5)[0] == "inconclusive"  # half-width 0.16
@@ -52,6 +52,47 @@ def test_lack_of_fit_makes_a_bent_curve_inconclusive():
     Y = bent[None] * np.exp(0.05 * np.random.default_rng(1).standard_normal((8, x.size)))
     f = fit_exponent(x, Y, -0.5, name="t", knob="C")  # no floor rule off |D|
     assert f.verdict == "inconclusive" and "lack of fit" in f.reason
+
+
+def test_a_ci_on_the_wrong_side_is_inconsistent_whatever_the_lack_of_fit():
+    """Rule v3 step 2 decides before step 3: a bent curve whose CI lies wholly above the
+    claimed exponent is inconsistent, its lack of fit still reported; the control is the
+    same bend against a claim its CI contains, which the lack of fit leaves inconclusive."""
+    x = np.geomspace(100, 1e5, 10)
+    bent = np.where(x < 3000, x**0.0, (x / 3000) ** -0.45)
+    Y = bent[None] * np.exp(0.02 * np.random.default_rng(2).standard_normal((8, x.size)))
+    f = fit_exponent(x, Y, -0.5, name="t", knob="C")
+    assert f.extra["lack_of_fit"]["flagged"] and f.ci[0] > -0.5, f.figure()
+    assert f.verdict == "inconsistent" and "whatever the lack of fit" in f.reason, f.reason
+    assert "lack of fit" not in f.figure().split("->")[1]  # the CI decided, not the bend
+    g = fit_exponent(x, Y, f.slope, name="t", knob="C")  # claim inside the CI
+    assert g.extra["lack_of_fit"]["flagged"] and g.verdict == "inconclusive", g.figure()
+
+
+def test_a_floor_needs_three_points_in_its_last_decade():
+    """Rule v3 step 1: the deep |D| grid (200, 1000, 5000, 20000) has 2 points in its last
+    decade, too few for a floor; the CI decides (a non-decaying error is still above the
+    claim). Control: the same floor on a grid with 4 points there is flagged as a floor."""
+    x = np.array([200.0, 1000.0, 5000.0, 20000.0])
+    f = fit_exponent(x, _power(x, -0.5, floor=0.5), -0.5, name="t", knob="|D|",
+                     bound=x ** -0.5)  # fmt: skip
+    fl = f.extra["floor"]
+    assert fl["n_points"] == 2 and not fl["flagged"], fl
+    assert f.verdict == "inconsistent" and "floor" not in f.reason, f.reason
+    x4 = np.geomspace(200, 20000, 7)  # 4 points in [2000, 20000]
+    g = fit_exponent(x4, _power(x4, -0.5, floor=0.5), -0.5, name="t", knob="|D|",
+                     bound=x4 ** -0.5)  # fmt: skip
+    assert g.extra["floor"]["n_points"] == 4 and g.extra["floor"]["flagged"]
+    assert g.verdict == "inconsistent" and "floor" in g.reason, g.reason
+
+
+def test_rule_is_declared_as_version_3_with_its_steps_in_order():
+    from proofs_check.rates.fitting import RULE, RULE_STEPS, RULE_VERSION
+
+    assert RULE_VERSION == 3 and RULE.startswith("rule v3 ")
+    heads = ["too few points", "floor", "wrong side", "lack of fit", "the CI"]
+    assert [s.split(" ")[0] for s in RULE_STEPS] == [h.split(" ")[0] for h in heads]
+    assert all(f"{i}. {h}" in RULE for i, h in enumerate(heads))
 
 
 def test_multiplicity_allowance_redecides_inconsistent_fits_at_the_bonferroni_level():
