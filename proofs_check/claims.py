@@ -67,7 +67,7 @@ _PAPER_REGIME = (
     "paper's hyperparameters (tabular IQL xi = 0.7, beta = 1) on the empirical model, the "
     "learned policy evaluated exactly on the true model against the exact optimum: the total "
     "error (infinite-data bias + estimation, both in the evidence per |D|; the estimation-only "
-    "fits are components); rule v2 of proofs_check.rates.fitting"
+    "fits are components); rule v3 of proofs_check.rates.fitting"
 )
 #: What the ``.deep`` entries' inconsistent verdicts are about (their figures give the terms).
 _DEEP_CONDITION = (
@@ -85,7 +85,7 @@ _DEEP = (
     "on the true CMDP against solve_lexicographic (Support(pi_b) and unrestricted); per point "
     "total = infinite-data bias + estimation + approximation (deep minus the exact tabular "
     "algorithm on the same data); paper regime (the verdict) and LexiSafeConfig.corrected() (a "
-    "component); rule v2 of proofs_check.rates.fitting: "
+    "component); rule v3 of proofs_check.rates.fitting: "
 )
 
 
@@ -495,7 +495,7 @@ _MAIN: tuple[Claim, ...] = (
         "asymptotic rate",
         _LIMIT + "pi_safe = the exact cost minimiser on the empirical model over the seen "
         "actions; near-tie families (|D| with a fixed gap grid, C_safe, T sweeps), fixed "
-        "instances falsify only; rule v2 of proofs_check.rates.fitting",
+        "instances falsify only; rule v3 of proofs_check.rates.fitting",
         "inconclusive",
         plan="the T exponent's CI contains the claimed 2 but is wider than the rule's "
         "half-width 0.15: more near-tie seeds or a wider T range (LEXISAFE_PROFILE=thorough)",
@@ -574,11 +574,11 @@ _MAIN: tuple[Claim, ...] = (
         "asymptotic rate",
         _LIMIT + "pi_perf = the exact reward maximiser on the empirical model over the seen "
         "actions; near-tie families (|D| with a fixed gap grid, C_perf, T sweeps), fixed "
-        "instances falsify only; rule v2 of proofs_check.rates.fitting",
+        "instances falsify only; rule v3 of proofs_check.rates.fitting",
         "consistent",
         condition="the ci profile's verdict: a thorough run (LEXISAFE_PROFILE=thorough, larger "
         "|D|) made a fixed-instance falsifier (garnet_reward_C, the C exponent) come out "
-        "inconsistent under the earlier rule, before the multiplicity allowance; this verdict "
+        "inconsistent under rule v1, which had no multiplicity allowance; this verdict "
         "depends on the budget until a thorough ledger is committed",
     ),
     Claim(
@@ -615,7 +615,7 @@ _MAIN: tuple[Claim, ...] = (
         "family's gap grid, 32 seeds, against 1/eps and (chained across the families at "
         "gamma = 1 - 1/T) against T; each is a lower bound on the N(eps) of both errors "
         "together, so an inconsistent fit refutes and a consistent one says that error alone "
-        "needs no more; fixed instances, where N(eps) saturates, only falsify; rule v2 of "
+        "needs no more; fixed instances, where N(eps) saturates, only falsify; rule v3 of "
         "proofs_check.rates.fitting with the allowance for the 11 fits tested",
         "inconclusive",
         plan="the 1/eps exponents are consistent on both near-tie families; the chained T "
@@ -643,20 +643,26 @@ _MAIN: tuple[Claim, ...] = (
         "N = O~(T^4/eps^2 max{K c_m^2 C_safe d_theta L, r_m^2 C_perf d_theta L}): linear in K",
         "asymptotic rate",
         _LIMIT + "solve_lexicographic on the empirical model (seen pairs) vs on the true "
-        "model, K = 1..4 costs, N(eps) against K; rule v2 of proofs_check.rates.fitting",
-        "inconclusive",
+        "model, K = 1..4 costs, N(eps) against K; rule v3 of proofs_check.rates.fitting",
+        "inconsistent",
         condition="one garnet family, K = 1..4, thresholds by the rule fixed in advance "
         "(kappa_j = m_j + 0.1 (M_j - m_j)); disclosure: the K sweep's 24 seeds were chosen "
         "after an 8-seed run had come out inconclusive; proofs_check.rates.power's table "
         "(proofs_check/results/rates/ci/power.json) later found 24 the smallest of the counts "
         "8, 24, 32, 64 at which both K learners (required |D| growing like K and like K^2) "
-        "reach 80% power over 20 replications. Under "
-        "rule v2 N(eps) against K is not one power law over K = 1..4 (lack "
-        "of fit), so no exponent is decided; the growth follows the optimum's sum of cost "
-        "multipliers, which the corollary's bound leaves out. K here is the number of costs; "
-        "the paper's K counts phases (costs + 1), "
-        "under which the claimed local slope over 1..4 costs is ln(5/2)/ln(4) rather than 1. "
-        "An O(K) bound with an unknown constant is not refuted by four K values",
+        "reach 80% power over 20 replications. Under rule v3 the K exponent of N(eps), "
+        "1.87 [1.34, 2.57], lies wholly above the claimed 1: inconsistent, whatever the lack "
+        "of fit (N(eps) by K is 426, 2348, 10050, 3433: not one power law over K = 1..4; rule "
+        "v2, which tested the lack of fit first, recorded inconclusive). Objection: K is not "
+        "the only knob, since this family's K-member instances change their thresholds and "
+        "their concentrability with K, and the growth follows the optimum's sum of cost "
+        "multipliers, which the corollary's bound leaves out. Answer, partial: the corollary "
+        "bounds N for any K-cost instance, these included, but with C_safe inside the bound; "
+        "instances holding C and the threshold margin fixed across K would isolate K. K here "
+        "is the number of costs; the paper's K counts phases (costs + 1), under which the "
+        "claimed local slope over 1..4 costs is ln(5/2)/ln(4), further below the CI. An O(K) "
+        "bound with an unknown constant is not refuted by four K values: this is "
+        "local-exponent evidence",
     ),
     Claim(
         "cor1.k_scaling.deep",

@@ -6,12 +6,12 @@ file with all data), ``plot``, ``csv``, ``regime``, ``paper_regime_verdict``,
 recorded for them are the ledger's (``proofs_check.claims``: ``expected`` of ``<claim>`` for
 the headline, of ``<claim>.paper_regime`` for the paper regime).
 
-**How the headline verdict is combined (fixed before running).** The headline ``verdict``
+**How the headline verdict is combined.** The headline ``verdict``
 is about the *limit regime* the analysis assumes (exact FQE of the policy for lemma_1, the
 exact lexicographic optimum of the empirical model for the theorems), where the
 infinite-data bias is zero, so the measured quantity is pure estimation error: it is the
 worst (``inconsistent`` > ``inconclusive`` > ``consistent``) of the headline components
-(the quantity *as stated*, every family, every knob), each decided by rule v2
+(the quantity *as stated*, every family, every knob), each decided by rule v3
 (``fitting``) with the multiplicity allowance of a worst-of-``m`` headline
 (``fitting.with_multiplicity``). ``paper_regime_verdict`` is the worst of the paper regime's
 *total-error* components (role ``paper_total``): the policy of the paper's algorithm

@@ -380,7 +380,7 @@ def test_deep_entry_records_its_verdict_terms_and_prediction(cid):
                                     for k in r["decomposition"]}  # fmt: skip
     p = r["prediction"]
     assert p["claimed"] and p["ranges"]["|D|"][1] / p["ranges"]["|D|"][0] >= 100  # 2 decades
-    assert "rule v2" in p["rule"]
+    assert "rule v3" in p["rule"]
     assert Path(r["written"]["evidence"]).exists()
     if cid in ("thm1.statement.deep", "thm2.statement.deep"):
         check_knob_sweeps(r)
