@@ -19,7 +19,7 @@ range, and the per-sample loss at state 0 is ``gamma^2 (V(s') - E V)^2``.
   loss ``E_mu[(Q_hat_N - T^pi Q^pi)^2]`` against ``|D|``.
 
 Exponents, CIs and verdicts: ``proofs_check.rates.fitting.fit_exponent`` (seeds resampled,
-verdict rule of that module, fixed before these runs).
+the verdict rule of that module, rule v3).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """lemma_1's rate on CMDP instances that hypothesis draws: a rate claim must hold on every
 instance the strategies can produce.
 
-The procedure, fixed before it was run:
+The procedure:
 
 * **Instance.** ``(m, pi_b, pi)``: ``m`` from :func:`lexi_tabular.strategies.cmdps` (2-4
   states, 1-3 actions, no costs, ``0.3 <= gamma <= 0.9``, rows of ``P`` with or without
