@@ -580,11 +580,15 @@ def _(ex, be):
 
 # ----------------------------------------------------------------------------- controls
 _mut("control.contraction_gamma2", "gamma", "gamma^2 replaced by gamma")(steps.gap_contraction)
-_mut("control.contraction_gamma2", "sqrt_gamma", "gamma^2 replaced by sqrt(gamma)")(
-    lambda ex, be: (lambda lr: (lr[0], lr[1] / be.gamma(ex["m"]) * np.sqrt(be.gamma(ex["m"]))))(
-        steps.gap_contraction(ex, be)
-    )
-)
+
+
+@_mut("control.contraction_gamma2", "sqrt_gamma", "gamma^2 replaced by sqrt(gamma)")
+def _(ex, be):
+    # sqrt(gamma) ||Q1 - Q2|| itself: dividing gamma ||Q1 - Q2|| by gamma is 0/0 at gamma = 0
+    lhs, _ = steps.gap_contraction(ex, be)
+    return lhs, np.sqrt(be.gamma(ex["m"])) * sup(ex["Q1"] - ex["Q2"])
+
+
 _mut("control.eq19_without_horizon", "horizon", "1/(1-gamma) restored")(steps.gap_eq19)
 _mut("control.eq19_without_horizon", "horizon_squared", "1/(1-gamma)^2 put in")(
     lambda ex, be: (lambda lr: (lr[0], lr[1] / (1 - be.gamma(ex["m"]))))(steps.gap_eq19(ex, be))
