@@ -71,12 +71,16 @@ _PAPER_REGIME = (
 )
 #: What the ``.deep`` entries' inconsistent verdicts are about (their figures give the terms).
 _DEEP_CONDITION = (
-    "Objection: the networks are under-trained, so the floor is optimisation error. Answer: "
-    "the paper regime's floor is the infinite-data bias of the printed recipe (beta = 1, the "
-    "open-loop cost estimate; alg.fixed_point): the exact tabular algorithm on the true model "
-    "already misses the optimum by it, and the estimation and approximation terms are smaller "
-    "than it; the corrected regime (LexiSafeConfig.corrected()) has no bias and is the "
-    "component to read for the rate, at its own verdict in the figure"
+    "Objection: the networks are under-trained, so a verdict is about an optimiser stopped "
+    "early. Answer: every deep run trains full batch on each agent's exact empirical loss "
+    "until the declared stopping rule (proofs_check.rates.deep.STOP) holds for its agent, and "
+    "a point enters a fit only when every seed's run converged and its policy is within "
+    "regression_tol of the value scale of the exact tabular algorithm on the same data, in "
+    "J_r and every J_cj; the points left out are named in each fit, and a fit left with fewer "
+    "than 3 points is inconclusive. The paper regime (the verdict) has no fixed point: its "
+    "multiplier drifts open loop (alg.lambda_update), so none of its runs converges; its "
+    "curve over the iteration count at infinite data (experiment iteration_curve) is quoted "
+    "in the figure. The corrected regime is a component with its own verdict"
 )
 #: The deep regime of the rate claims (``proofs_check.rates.deep``).
 _DEEP = (
@@ -84,7 +88,8 @@ _DEEP = (
     "on its own dataset) on iid datasets of a garnet with binding thresholds, evaluated exactly "
     "on the true CMDP against solve_lexicographic (Support(pi_b) and unrestricted); per point "
     "total = infinite-data bias + estimation + approximation (deep minus the exact tabular "
-    "algorithm on the same data); paper regime (the verdict) and LexiSafeConfig.corrected() (a "
+    "algorithm on the same data); full batch on the compressed dataset, stopped by a declared "
+    "rule, each point gated; paper regime (the verdict) and LexiSafeConfig.corrected() (a "
     "component); rule v3 of proofs_check.rates.fitting: "
 )
 
@@ -507,8 +512,10 @@ _MAIN: tuple[Claim, ...] = (
         "the policy LexiSafe outputs, trained with neural networks on |D| rows: "
         "max_j (J_cj(pi) - kappa_j)^+ = O(sqrt(C) (1-gamma)^-2 |D|^-1/2)",
         "asymptotic rate",
-        _DEEP + "violation of the final policy vs |D|, and at fixed |D| vs C and vs T (K = 1)",
-        "inconsistent",
+        _DEEP + "violation of pi_safe (the policy when the safety phases end; the interleaved "
+        "schedule has no such point, so its final policy) vs |D|, and at fixed |D| vs C and "
+        "vs T (K = 1)",
+        "inconclusive",
         condition=_DEEP_CONDITION,
     ),
     Claim(
@@ -590,7 +597,7 @@ _MAIN: tuple[Claim, ...] = (
         "asymptotic rate",
         _DEEP + "suboptimality (positive part) of the final policy vs |D|, and at fixed |D| vs C "
         "and vs T (K = 1)",
-        "inconsistent",
+        "inconclusive",
         condition=_DEEP_CONDITION,
     ),
     Claim(
@@ -633,7 +640,7 @@ _MAIN: tuple[Claim, ...] = (
         "asymptotic rate",
         _DEEP + "N(eps) of max(violation, suboptimality) vs 1/eps, and that quantity's floor "
         "vs |D| (K = 1)",
-        "inconsistent",
+        "inconclusive",
         condition=_DEEP_CONDITION,
     ),
     Claim(
@@ -673,7 +680,7 @@ _MAIN: tuple[Claim, ...] = (
         "asymptotic rate",
         _DEEP + "N(eps) of max(violation, suboptimality) vs K (the K-cost members of one "
         "garnet), and that quantity's floor vs |D| at each K > 1",
-        "inconsistent",
+        "inconclusive",
         condition=_DEEP_CONDITION,
     ),
     Claim(

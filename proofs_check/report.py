@@ -50,12 +50,11 @@ from .rates.fitting import (
     VERDICT_COLOURS,
     Fit,
     draw_fit,
-    fit_from_dict,
-    has_points,
     left_out_text,
     save_figure,
     shared_legend,
 )
+from .rates.headline import carries, components_of, figure_fits, role_for
 from .search import TOL
 
 __all__ = ["write_report", "headline_figure", "figure_fits", "carries", "MAX_INLINE"]
@@ -104,27 +103,12 @@ def _wrap(text: str, width: int) -> str:
 
 
 # ----------------------------------------------------------------------------- rate figures
-def _role_for(row: dict[str, Any]) -> str | None:
-    """Which components make a rate row's verdict: the headline ones, the paper regime's
-    total-error ones for a ``.paper_regime`` or ``.deep`` row (controls have no roles: all)."""
-    if row["id"].endswith((".paper_regime", ".deep")):
-        return "paper_total"
-    return "headline"
-
-
 def _which(row: dict[str, Any]) -> str:
     if row["id"].endswith(".paper_regime"):
         return "paper-regime total error"
     if row["id"].endswith(".deep"):
         return "deep, paper-regime total error"
     return "headline"
-
-
-def _components(evidence: dict[str, Any], role: str | None) -> list[dict[str, Any]]:
-    comps = evidence.get("components", [])
-    if not any("role" in c for c in comps):
-        return list(comps)
-    return [c for c in comps if c.get("role") == role]
 
 
 def _short(name: str) -> str:
@@ -175,31 +159,6 @@ def draw_exponents(ax: Any, fits: Sequence[Fit]) -> None:
         fontsize=FONT,
     )
     ax.grid(axis="x", alpha=0.3)
-
-
-def figure_fits(row: dict[str, Any], evidence: dict[str, Any]) -> dict[str, list[Fit]]:
-    """What the headline figure of a rate row draws, from its evidence: ``summary``, the
-    components with a fitted exponent (one row each in the exponent summary); ``panels``,
-    the components with a point to plot (one log-log panel each); ``left_out``, the
-    components with neither (named, with the reason, in the figure's title)."""
-    fits = [fit_from_dict(c) for c in _components(evidence, _role_for(row))]
-    return dict(
-        summary=[f for f in fits if np.isfinite(f.slope)],
-        panels=[f for f in fits if has_points(f)],
-        left_out=[f for f in fits if not np.isfinite(f.slope) and not has_points(f)],
-    )
-
-
-def carries(text: str, f: Fit) -> bool:
-    """Whether a row's figure text carries the fit ``f``: its name and its exponent (as
-    ``Fit.figure`` prints it, or the words "no exponent")."""
-    value = f"{f.slope:.3g}" if np.isfinite(f.slope) else "no exponent"
-    start = text.find(f.name)
-    while start >= 0:
-        if value in text[start + len(f.name) : start + len(f.name) + 120]:
-            return True
-        start = text.find(f.name, start + 1)
-    return False
 
 
 def _without_exponent(parts: dict[str, list[Fit]]) -> str:
@@ -710,7 +669,7 @@ def write_report(
         cx = None
         if ev_file is not None and "written" not in details and row["verdict"] == "refuted":
             cx = counterexample_table(ev_file)
-        comps = _components(evidence, _role_for(row)) if evidence is not None else []
+        comps = components_of(evidence, role_for(row)) if evidence is not None else []
         try:
             claim = claim_record(row["id"])
         except KeyError:

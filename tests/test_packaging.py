@@ -203,7 +203,10 @@ def test_installed_console_script_prints_the_ledger_row(tmp_path):
     p = _run([_lexisafe_script(), "verdicts", "--claim", CLAIM, "--json"], tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     row = _check_row(p.stdout)
-    assert row["evidence"] == f"proofs_check/counterexamples/{CLAIM}.json"
+    # the file this run wrote (under LEXISAFE_RESULTS), with the committed one beside it
+    written = tmp_path / "results" / "counterexamples" / f"{CLAIM}.json"
+    assert row["evidence"] == f"{written} (committed: proofs_check/counterexamples/{CLAIM}.json)"
+    assert written.exists()
     assert "claims" in p.stderr  # the progress bar went to stderr
 
 

@@ -56,10 +56,10 @@ def rate_check(claim_id: str, regime: str = "headline") -> Callable[[], Measurem
 
 
 def with_drawn_fits(row_id: str, figure: str, evidence: dict) -> str:
-    """``figure`` with every fit that the row's headline PNG draws (``report.figure_fits``:
+    """``figure`` with every fit that the row's headline PNG draws (``rates.headline.figure_fits``:
     a row of the exponent summary or a log-log panel) and that it does not already carry
-    (name and exponent, ``report.carries``) appended, so the text says all the PNG shows."""
-    from ..report import carries, figure_fits
+    (name and exponent, ``rates.headline.carries``) appended, so the text says all the PNG shows."""
+    from ..rates.headline import carries, figure_fits
 
     parts = figure_fits({"id": row_id}, evidence)
     drawn = {id(f): f for f in parts["summary"] + parts["panels"]}

@@ -2,7 +2,7 @@
 on datasets sampled from tabular CMDPs, evaluated exactly on the true CMDP against the exact
 optimum, beside the exact tabular algorithm on the empirical model of the same dataset.
 
-The procedure, fixed before it was run:
+The procedure:
 
 * **Instances.** One garnet (``DEEP_PROFILES[profile]["garnet"]``) with ``max(K)`` costs; the
   member with ``K`` costs keeps the first ``K`` (``reorder_costs``). Thresholds bind: each
@@ -723,6 +723,30 @@ def _terms_text(sw, regime, K, term) -> str:
     )
 
 
+def _curve_text() -> str:
+    """The paper regime's curve over its iteration count at infinite data, from the committed
+    ``experiment iteration_curve`` evidence (its runs take minutes; empty if absent)."""
+    import json
+
+    from ..outputs import TRACKED_RESULTS
+
+    path = TRACKED_RESULTS / "experiments" / "iteration_curve.json"
+    if not path.exists():
+        return ""
+    res = json.loads(path.read_text())
+    bits = []
+    for r in res["runs"]:
+        t = r["tabular"]["summary"]
+        bits.append(f"K={r['K']}: {t['min_both_over_scale']:.3g} at {t['at_iteration']} "
+                    f"iterations (violation {t['violation_at_min']:.3g}, suboptimality "
+                    f"{t['subopt_at_min']:.3g})")  # fmt: skip
+    t_max = res["size_parameters"]["t_max"]
+    return (f". No fixed point: at infinite data (experiment iteration_curve, "
+            f"{path.relative_to(TRACKED_RESULTS.parent.parent)}) the exact printed recipe's "
+            f"smallest max(violation, suboptimality) over 1..{t_max} iterations, over the value "
+            f"scale, is {'; '.join(bits)}: no count brings both to the bound")  # fmt: skip
+
+
 def _left_out_text(fits: list, runs: dict[str, Any], regime: str) -> str:
     """How many fitted points were left out (not converged by ``STOP`` or outside the gate),
     and the regime's runs: updates used of the budget, converged or not."""
@@ -776,12 +800,13 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         q, term = "max", None
     for regime in REGIMES:
         if cid in ("thm1.statement.deep", "thm2.statement.deep"):
+            q_tab = "violation" if q == "safe_violation" else q  # the tabular final policy
             comps[regime].append(_fit_D(sw, regime, K1, q))
-            extra.append(_fit_D(sw, regime, K1, q, who="tab"))
+            extra.append(_fit_D(sw, regime, K1, q_tab, who="tab"))
             for knob in ("C", "T"):
                 if sw[f"{knob}_sweep"][knob]:
                     comps[regime].append(_fit_knob(sw, regime, q, knob))
-                    extra.append(_fit_knob(sw, regime, q, knob, who="tab"))
+                    extra.append(_fit_knob(sw, regime, q_tab, knob, who="tab"))
         elif cid == "thm3.sample_complexity.deep":
             comps[regime] += [_eps_fit(sw, regime, K1), _fit_D(sw, regime, K1, "max")]
         else:
@@ -798,6 +823,8 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
                      key=lambda f: order[f.verdict])  # fmt: skip
         line = f"{regime} regime -> {verdicts[regime]}: " + "; ".join(f.figure() for f in bad[:2])
         line += _left_out_text(comps[regime], sw["runs"], regime)
+        if regime == "paper":
+            line += _curve_text()
         t = term if term is not None else 0
         line += f". Terms of {'J_r* - J_r' if t == 0 else 'J_c - kappa'} (K={K1}): "
         line += _terms_text(sw, regime, K1, t)
@@ -805,17 +832,20 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
             line += _knob_trust_text(sw, regime, knob_rows)
         parts.append(line)
     what = {
-        "thm1.statement.deep": "violation max_j (J_cj - kappa_j)^+ of pi_safe (the policy when "
-        "the safety phases end: corrected regime; the paper regime's interleaved schedule has "
+        "thm1.statement.deep": "violation max_j (J_cj - kappa_j)^+ of pi_safe, the policy when "
+        "the safety phases end (corrected regime; the paper regime's interleaved schedule has "
         "no such point, so its final policy)",
-        "thm2.statement.deep": "suboptimality J_r(pi*) - J_r (Support(pi_b) optimum)",
-        "thm3.sample_complexity.deep": "N(eps) of max(violation, suboptimality)",
-        "cor1.k_scaling.deep": "N(eps) of max(violation, suboptimality) against K",
+        "thm2.statement.deep": "suboptimality J_r(pi*) - J_r (Support(pi_b) optimum) of the "
+        "trained policy",
+        "thm3.sample_complexity.deep": "N(eps) of max(violation, suboptimality) of the trained "
+        "policy",
+        "cor1.k_scaling.deep": "N(eps) of max(violation, suboptimality) of the trained policy "
+        "against K",
     }[cid]
     figure = (
         f"deep LexiSafe (lexi_deep.train, one-hot, {sw['seeds']} seeds x ({len(sw['N'])} |D| + "
         f"{len(sw['C_sweep']['C'])} C + {len(sw['T_sweep']['T'])} T points) batched as agents), "
-        f"{what} of the trained policy vs the exact optimum, evaluated exactly on the true CMDP. "
+        f"{what}, against the exact optimum, evaluated exactly on the true CMDP. "
         + " || ".join(parts)
     )
     stem = f"{p}/{cid.replace('.', '_')}"
@@ -840,6 +870,8 @@ def measure_deep(cid: str, profile: str | None = None) -> dict[str, Any]:
         C_sweep={k: v for k, v in sw["C_sweep"].items() if k != "infinite"},
         T_sweep={k: v for k, v in sw["T_sweep"].items() if k != "infinite"},
         regression=sw["regression"],
+        runs=sw["runs"],
+        stop=sw["stop"],
         optimum=sw["optimum"],
         infinite_data=sw["infinite"],
         kappa=sw["kappa"],

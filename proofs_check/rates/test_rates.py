@@ -371,19 +371,62 @@ DEEP_IDS = [
 def test_deep_entry_records_its_verdict_terms_and_prediction(cid):
     r = MEASURES[cid]("ci")
     assert r["verdict"] == claim(cid).expected, r["figure"]
-    assert "vs the exact optimum" in r["figure"] and "bias" in r["figure"]
+    assert "against the exact optimum" in r["figure"] and "bias" in r["figure"]
     for K, table in r["decomposition"].items():
         for row in table:  # total = bias + estimation + approximation, term by term
             s = np.add(np.add(row["bias"], row["estimation"]), row["approximation"])
             assert np.allclose(s, row["total"], atol=1e-9), (K, row)
     assert set(r["regression"]) == {f"{g} K={k}" for g in ("paper", "corrected")
                                     for k in r["decomposition"]}  # fmt: skip
+    check_convergence_protocol(r)
     p = r["prediction"]
     assert p["claimed"] and p["ranges"]["|D|"][1] / p["ranges"]["|D|"][0] >= 100  # 2 decades
     assert "rule v3" in p["rule"]
     assert Path(r["written"]["evidence"]).exists()
     if cid in ("thm1.statement.deep", "thm2.statement.deep"):
         check_knob_sweeps(r)
+
+
+def check_convergence_protocol(r: dict) -> None:
+    """A ``.deep`` entry's runs at convergence: every run records its updates, budget and the
+    stopping rule's outcome; every point its per-seed deep-vs-tabular distance, its
+    convergence and its gate; a fitted point is usable, and a point that is not is named
+    in its fit's ``left_out``."""
+    from proofs_check.rates.deep import STOP
+
+    assert r["stop"] == STOP
+    for run in r["runs"].values():
+        assert run["steps"] <= run["budget"] and isinstance(run["converged"], bool)
+    points = [row for t in r["decomposition"].values() for row in t]
+    points += r["decomposition_C"] + r["decomposition_T"]
+    for row in points:
+        assert {"converged", "within_gate", "usable", "deep_vs_tab_over_scale_per_seed"} <= set(row)
+        assert row["usable"] == (row["converged"] and row["within_gate"])
+    for c in r["components"]:
+        if c["role"] == "supplementary":
+            continue
+        assert len(c["extra"]["left_out"]) + c["extra"]["usable_points"] == c["extra"]["points"]
+        if c["extra"]["usable_points"] < 3:
+            assert c["verdict"] == "inconclusive"
+
+
+def test_negative_control_the_protocol_check_catches_an_unlabelled_point():
+    import copy
+    import json
+
+    from proofs_check.outputs import TRACKED_RESULTS
+
+    ev = json.loads((TRACKED_RESULTS / "rates/ci/thm2_statement_deep.json").read_text())
+    check_convergence_protocol(ev)
+    bad = copy.deepcopy(ev)
+    bad["decomposition_C"][0]["usable"] = not bad["decomposition_C"][0]["usable"]
+    with pytest.raises(AssertionError):
+        check_convergence_protocol(bad)
+    bad = copy.deepcopy(ev)
+    c = next(c for c in bad["components"] if c["role"] == "paper_total")
+    c["extra"]["left_out"] = []
+    with pytest.raises(AssertionError):
+        check_convergence_protocol(bad)
 
 
 def check_knob_sweeps(r: dict) -> None:
