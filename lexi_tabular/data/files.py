@@ -13,8 +13,10 @@ file and what went wrong.
 
 from __future__ import annotations
 
+import contextlib
 import zipfile
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +102,17 @@ def read_file_arrays(
         InvalidDatasetError: an unknown suffix, or a missing, truncated or corrupt file
             (names the file and the underlying error).
     """
+    with _opened(path) as (kind, f):
+        if kind == "npz":
+            return {k: f[k] for k in f.files}, {}
+        return _h5_datasets(f, nested), {k: f.attrs[k] for k in f.attrs.keys()}
+
+
+@contextlib.contextmanager
+def _opened(path: str | Path) -> Iterator[tuple[str, Any]]:
+    """``("npz", NpzFile)`` or ``("hdf5", h5py.File)`` of ``path``, open for reading inside
+    the ``with``; a missing, truncated or corrupt file (on opening or while read inside the
+    block) or an unknown suffix is an ``InvalidDatasetError`` naming the file."""
     path = Path(path)
     if path.suffix in SUFFIXES["npz"]:
         try:
@@ -109,21 +122,23 @@ def read_file_arrays(
                 if not hasattr(f, "files"):
                     raise InvalidDatasetError(f"{path}: a single .npy array, not an .npz archive")
                 with f:
-                    return {k: f[k] for k in f.files}, {}
+                    yield "npz", f
         except InvalidDatasetError:
             raise
         except _READ_ERRORS as exc:
             raise _unreadable(path, "an .npz archive", exc) from exc
+        return
     if path.suffix in SUFFIXES["hdf5"]:
         import h5py
 
         try:
             with h5py.File(path, "r") as f:
-                return _h5_datasets(f, nested), {k: f.attrs[k] for k in f.attrs.keys()}
+                yield "hdf5", f
         except InvalidDatasetError:
             raise
         except _READ_ERRORS as exc:
             raise _unreadable(path, "HDF5", exc) from exc
+        return
     raise InvalidDatasetError(f"{path}: expected a .npz, .h5 or .hdf5 suffix")
 
 
@@ -136,35 +151,17 @@ def file_keys(path: str | Path) -> tuple[set[str], bool]:
     Raises:
         InvalidDatasetError: as :func:`read_file_arrays`.
     """
-    path = Path(path)
-    if path.suffix in SUFFIXES["npz"]:
-        try:
-            with open(path, "rb") as fh:
-                f = np.load(fh, allow_pickle=False)
-                if not hasattr(f, "files"):
-                    raise InvalidDatasetError(f"{path}: a single .npy array, not an .npz archive")
-                with f:
-                    keys = set(f.files)
-        except InvalidDatasetError:
-            raise
-        except _READ_ERRORS as exc:
-            raise _unreadable(path, "an .npz archive", exc) from exc
-        return keys - {"__header__"}, "__header__" in keys
-    if path.suffix in SUFFIXES["hdf5"]:
+    with _opened(path) as (kind, f):
+        if kind == "npz":
+            keys = set(f.files)
+            return keys - {"__header__"}, "__header__" in keys
         import h5py
 
-        try:
-            with h5py.File(path, "r") as f:
-                names: list[str] = []
-                f.visititems(
-                    lambda name, item: (
-                        names.append(name) if isinstance(item, h5py.Dataset) else None
-                    )
-                )
-                return set(names), "header" in f.attrs
-        except _READ_ERRORS as exc:
-            raise _unreadable(path, "HDF5", exc) from exc
-    raise InvalidDatasetError(f"{path}: expected a .npz, .h5 or .hdf5 suffix")
+        names: list[str] = []
+        f.visititems(
+            lambda name, item: names.append(name) if isinstance(item, h5py.Dataset) else None
+        )
+        return set(names), "header" in f.attrs
 
 
 def read_arrays(path: str | Path) -> tuple[dict[str, np.ndarray], Any]:
