@@ -341,12 +341,17 @@ def test_every_claim_has_a_figure(every_row, tmp_path, figures):
 
 def _expected_panels(row: dict, evidence: dict) -> tuple[list[dict], list[dict]]:
     """From the evidence alone: the components a rate row's headline figure stands for
-    (the paper regime's total error for ``.paper_regime`` / ``.deep`` rows, else the
-    headline ones; all when the evidence has no roles), and those with a point to plot."""
-    role = "paper_total" if row["id"].endswith((".paper_regime", ".deep")) else "headline"
+    (the paper regime's total error for ``.paper_regime`` rows, both regimes' and the
+    tabular learners' for ``.deep`` rows, else the headline ones; all when the evidence has
+    no roles), and those with a point to plot."""
+    roles = {"headline"}
+    if row["id"].endswith(".paper_regime"):
+        roles = {"paper_total"}
+    elif row["id"].endswith(".deep"):  # both regimes and the tabular learners, as its evidence
+        roles = {"paper_total", "corrected_total", "supplementary"}
     comps = evidence["components"]
     if any("role" in c for c in comps):
-        comps = [c for c in comps if c.get("role") == role]
+        comps = [c for c in comps if c.get("role") in roles]
 
     def points(c):
         n = min(len(c["x"]), len(c["mean"]))

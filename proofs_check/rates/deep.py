@@ -478,23 +478,37 @@ def _usable(sw: dict[str, Any], regime: str, select) -> dict[float, bool]:
     return out
 
 
-def _fit_usable(x, Y, usable, claimed, *, name, knob, bound=None, extra=None, fit=None):
+def _fit_usable(
+    x, Y, usable, claimed, *, name, knob, bound=None, extra=None, fit=None, over="",
+):  # fmt: skip
     """``fit_exponent`` (or ``fit(x, Y)``) on the points whose runs are usable
     (:func:`_usable`); the others are left out and named in ``extra["left_out"]``. With fewer
-    than ``MIN_POINTS`` usable points the fit is inconclusive: it cannot decide."""
+    than ``MIN_POINTS`` usable points the fit is inconclusive: it cannot decide, and keeps
+    every point's seed mean (drawn as left out) unless ``over`` names the grid the points lie
+    on when it is not the fit's knob (an N(eps) fit read on the |D| grid: no points kept)."""
     from .fitting import Fit, fit_exponent
 
     x = np.asarray(x, float)
     keep = np.array([usable.get(float(v), True) for v in x])
     left = [float(v) for v in x[~keep]]
     extra = dict(extra or {}, left_out=left, usable_points=int(keep.sum()), points=int(x.size))
-    if keep.sum() < MIN_POINTS:
+    if keep.sum() < MIN_POINTS:  # no fit; every point's seed mean is kept, to be drawn
         nan2 = (float("nan"), float("nan"))
+        Ya = np.asarray(Y, float)
+        Ya = Ya if Ya.ndim == 2 else Ya.reshape(Ya.shape[0], -1)
+        with np.errstate(invalid="ignore"):
+            mean = np.nanmean(Ya, axis=0)
+            sem = np.nanstd(Ya, axis=0, ddof=1) / np.sqrt(np.isfinite(Ya).sum(axis=0))
         why = (f"{len(left)} of {x.size} points not converged or outside the deep-vs-tabular "
-               f"gate (left out: {knob} = {', '.join(f'{v:g}' for v in left)}); "
+               f"gate (left out: {over or knob} = {', '.join(f'{v:g}' for v in left)}); "
                f"{int(keep.sum())} usable < {MIN_POINTS}")  # fmt: skip
-        return Fit(name, knob, claimed, float("nan"), nan2, "inconclusive", why,
-                   x[keep].tolist(), [], [], extra=extra)  # fmt: skip
+        b_all = [] if bound is None else np.asarray(bound, float).tolist()
+        if over:
+            return Fit(name, knob, claimed, float("nan"), nan2, "inconclusive", why, [], [], [],
+                       extra=extra)  # fmt: skip
+        return Fit(name, knob, claimed, float("nan"), nan2, "inconclusive", why, x.tolist(),
+                   mean.tolist(), sem.tolist(), bound=b_all, n_seeds=Ya.shape[0],
+                   extra=extra)  # fmt: skip
     b = None if bound is None else np.asarray(bound, float)[keep]
     if fit is not None:
         return fit(x[keep], np.asarray(Y)[:, keep], extra)
@@ -597,7 +611,7 @@ def _eps_fit(sw, regime, K, q="max"):
     name = f"{regime} regime, K={K}: N(eps) of {q}(violation, suboptimality) vs 1/eps"
     return _fit_usable(
         sw["N"], Y, _usable(sw, regime, _D_points(regime, K)), 2.0, name=name, knob="1/eps",
-        extra=dict(regime=regime, K=K),
+        extra=dict(regime=regime, K=K), over="|D|",
         fit=lambda x, Yk, extra: fit_n_eps(x, Yk, lambda Yb: Yb.mean(axis=0), name=name,
                                            extra=extra),
     )  # fmt: skip
@@ -616,7 +630,8 @@ def _k_fit(sw, regime):
     keep = np.array([all(u.get(float(n), True) for u in ok) for n in N])
     if keep.sum() < MIN_POINTS:  # the |D| grid each N(eps) is read on
         return _fit_usable(N, Y[:, 0], dict(zip(map(float, N), keep, strict=True)), 1.0,
-                           name=name, knob="|D|", extra=dict(regime=regime))  # fmt: skip
+                           name=name, knob="K", extra=dict(regime=regime),
+                           over="|D|")  # fmt: skip
     N, Y = N[keep], Y[..., keep]
     eps = _eps_grid(Y.mean(axis=0))
     if eps is None:

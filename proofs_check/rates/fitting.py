@@ -873,18 +873,15 @@ def draw_fit(ax: Any, f: Fit, *, role: str | None = None, width: int = 52) -> se
         drawn.add("sem")
         if ((yo - err) < ylo).any():
             drawn.add("clipped")
-    ax.errorbar(
-        xo,
-        yo,
-        yerr=err if err.any() else None,
-        fmt="o",
-        ms=4,
-        capsize=2.5,
-        color="C0",
-        zorder=4,
-        gid="measured",
-    )
-    drawn.add("measured")
+    # points a fit left out (not converged, outside a gate: ``extra["left_out"]``) are drawn
+    # hollow and grey: measured, but not what the fit rests on
+    out = np.isin(xo, np.asarray(f.extra.get("left_out") or [], float))
+    for sel, style in ((~out, dict(color="C0")), (out, dict(color="0.55", mfc="none"))):
+        if sel.any():
+            e = err[sel]
+            ax.errorbar(xo[sel], yo[sel], yerr=e if e.any() else None, fmt="o", ms=4,
+                        capsize=2.5, zorder=4, gid="measured", **style)  # fmt: skip
+            drawn.add("measured" if style["color"] == "C0" else "left_out")
     if "N(eps)" in f.name:
         drawn.add("neps")
     ax.set_yscale("log")
@@ -900,6 +897,11 @@ def _legend_handles(drawn: set[str]) -> tuple[list[Any], list[str]]:
 
     spec = [
         ("measured", Line2D([], [], color="C0", marker="o", ls="", ms=5), "seed mean"),
+        (
+            "left_out",
+            Line2D([], [], color="0.55", marker="o", mfc="none", ls="", ms=5),
+            "seed mean left out of the fit (not converged or outside the gate)",
+        ),
         ("sem", Line2D([], [], color="C0", marker="|", ls="", ms=9), "± 1 s.e. over seeds"),
         ("fit", Line2D([], [], color="C1", lw=1.6), "fitted slope (log-log OLS)"),
         ("ci", Patch(color="C1", alpha=0.18), "95% bootstrap CI of the slope"),

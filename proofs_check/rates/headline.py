@@ -13,20 +13,24 @@ from .fitting import Fit, fit_from_dict, has_points
 __all__ = ["role_for", "components_of", "figure_fits", "carries"]
 
 
-def role_for(row: dict[str, Any]) -> str | None:
-    """Which components make a rate row's verdict: the headline ones, the paper regime's
-    total-error ones for a ``.paper_regime`` or ``.deep`` row (controls have no roles: all)."""
-    if row["id"].endswith((".paper_regime", ".deep")):
-        return "paper_total"
-    return "headline"
+def role_for(row: dict[str, Any]) -> tuple[str, ...]:
+    """The roles of the components a rate row's headline figure draws: the headline ones;
+    the paper regime's total-error ones for a ``.paper_regime`` row; for a ``.deep`` row the
+    paper regime's (the verdict), the corrected regime's and the tabular learners'
+    (supplementary), as its evidence figure does. Evidence without roles (controls): all."""
+    if row["id"].endswith(".deep"):
+        return ("paper_total", "corrected_total", "supplementary")
+    if row["id"].endswith(".paper_regime"):
+        return ("paper_total",)
+    return ("headline",)
 
 
-def components_of(evidence: dict[str, Any], role: str | None) -> list[dict[str, Any]]:
-    """The evidence's components of ``role`` (all of them where none has a role)."""
+def components_of(evidence: dict[str, Any], roles: tuple[str, ...]) -> list[dict[str, Any]]:
+    """The evidence's components of the given roles (all of them where none has a role)."""
     comps = evidence.get("components", [])
     if not any("role" in c for c in comps):
         return list(comps)
-    return [c for c in comps if c.get("role") == role]
+    return [c for c in comps if c.get("role") in roles]
 
 
 def figure_fits(row: dict[str, Any], evidence: dict[str, Any]) -> dict[str, list[Fit]]:
