@@ -198,12 +198,10 @@ class ConvergenceMonitor:
         now = self._snapshot()
         self.snapshots.append((step, now))
         full = step - self.snapshots[0][0] >= rule.window
-        ch: dict[str, float] = {}
-        ok = full and step >= rule.min_steps
         final = all(bool(old["final_phase"]) for _, old in self.snapshots)
-        ch["final_phase"] = float(final)
-        ok = ok and final
-        agent_ok = np.full(self.trainer.config.n_agents, bool(ok))
+        ch: dict[str, float] = {"final_phase": float(final)}
+        # per agent; the run meets the rule when every agent does
+        agent_ok = np.full(self.trainer.config.n_agents, full and step >= rule.min_steps and final)
         for key, value in now.items():
             if key == "final_phase":
                 continue
@@ -215,20 +213,18 @@ class ConvergenceMonitor:
             tol = rule.tol_lambda if key == "lambda" else rule.tol_policy
             ch[f"{key}_change"] = float(per_agent.max())
             agent_ok &= per_agent <= tol
-            ok = ok and bool((per_agent <= tol).all())
         half = step - rule.window / 2
         for k, d in self.losses.items():
             first = [v for s, v in d if s <= half]
             second = [v for s, v in d if s > half]
             if not first or not second:
-                ok, agent_ok = False, agent_ok & False
+                agent_ok[:] = False
                 continue
             m1, m2 = float(np.mean(first)), float(np.mean(second))
             rel = abs(m2 - m1) / (abs(m1) + rule.loss_atol)
             ch[f"{k}_change"] = rel
-            plateau = abs(m2 - m1) <= rule.tol_loss * abs(m1) + rule.loss_atol
-            ok, agent_ok = ok and plateau, agent_ok & plateau
-        self.changes, self.met = ch, bool(ok)
+            agent_ok &= abs(m2 - m1) <= rule.tol_loss * abs(m1) + rule.loss_atol
+        self.changes, self.met = ch, bool(agent_ok.all())
         self.agent_converged = agent_ok
         return self.met
 

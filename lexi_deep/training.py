@@ -507,7 +507,10 @@ def train(
     log.info("training %s for %d steps (from step %d)", algorithm, steps, start)
     try:
         for step in range(start, steps if not met else start):
-            batch = full or buffer.sample(config.batch_size, gen, config.n_agents)
+            if full is None:
+                batch = buffer.sample(config.batch_size, gen, config.n_agents)
+            else:
+                batch = full
             try:
                 info = trainer.update(batch)
             except NonFiniteLossError as err:

@@ -120,13 +120,16 @@ def _block_buffer_class():
             self.block_start = torch.tensor(np.concatenate([[0], np.cumsum(sizes)[:-1]]))
             self.block_size = torch.tensor(sizes)
 
-        def sample(self, batch_size: int, generator: Any, n_agents: int = 1):
-            import torch
-
+        def _check_agents(self, n_agents: int) -> None:
             if n_agents != self.block_size.numel():
                 raise ValueError(
                     f"n_agents = {n_agents}: the buffer has {self.block_size.numel()} blocks"
                 )
+
+        def sample(self, batch_size: int, generator: Any, n_agents: int = 1):
+            import torch
+
+            self._check_agents(n_agents)
             u = torch.rand((n_agents, batch_size), generator=generator, dtype=torch.float64)
             off = (u * self.block_size[:, None]).long().clamp_max(self.block_size[:, None] - 1)
             return self.take((self.block_start[:, None] + off).to(self.device))
@@ -137,10 +140,7 @@ def _block_buffer_class():
             first row (``ReplayBuffer.compressed`` per block)."""
             import torch
 
-            if n_agents != self.block_size.numel():
-                raise ValueError(
-                    f"n_agents = {n_agents}: the buffer has {self.block_size.numel()} blocks"
-                )
+            self._check_agents(n_agents)
             if self._compressed is None:
                 spans = zip(self.block_start.tolist(), self.block_size.tolist(), strict=True)
                 parts = [self.distinct_rows(a, a + n) for a, n in spans]
